@@ -17,6 +17,7 @@ from pineye.model.forcelaw import with_force_law
 from pineye.model.plant import activation_torque_map, muscle_state, net_torque
 from pineye.solvers.versions import listing_rotation
 from pineye.studies import plantchecks
+from pineye.studies.comitance import comitance_study
 from pineye.surgery.planning import healthy_activations, plan, resolve_patient
 
 
@@ -148,18 +149,143 @@ def test_plant_checks(lti, hill):
     assert h["abduction"] > 50 and h["adduction"] > 65
 
 
-def test_comitant_pathology_choice_constant_offset_is_incomitant_before_surgery():
+def test_comitant_pathology_choice_constant_offset_is_incomitant_before_surgery(exo25_study):
     """The two innervational readings of a comitant deviation (pineye.studies.comitance):
     the command for gaze + deviation (the default) is comitant before surgery; the command
-    for gaze plus a constant offset loses the offset where the QP switches the antagonist off,
-    and shows > 5 PD less exodeviation in both lateral gazes at 25 deg: lateral incomitance
-    by Yoon & Kim's criterion in every patient, which Repka & Arnoldi 1991 found in 3 of 40."""
-    from pineye.studies.comitance import compare
-
-    r = compare(25.0, "exo", "unilateral")
-    gaze, const = r["gaze"], r["constant"]
+    for gaze plus a constant offset rotates the eye less where the plant is stiffer (no
+    activation is clipped at the shipped defaults: the orbit's cubic term) and shows > 5 PD
+    less exodeviation in both lateral gazes at 25 deg: lateral incomitance by Yoon & Kim's
+    criterion in every patient, which Repka & Arnoldi 1991 found in 3 of 40."""
+    gaze, const = exo25_study.tables["gaze"], exo25_study.tables["constant"]
     assert all(v == pytest.approx(25.0, abs=0.01) for v in gaze["preop"].values()), gaze
     assert const["preop"]["primary"] == pytest.approx(25.0, abs=1e-6)
     assert 25.0 - const["preop"]["right"] > 5.0 and 25.0 - const["preop"]["left"] > 5.0
     # in primary gaze both give the eye the same command: the same plan corrects both
     assert const["postop"]["primary"] == pytest.approx(gaze["postop"]["primary"], abs=1e-9)
+
+
+# ----------------------------------------------------------------------------- the mechanism
+
+
+@pytest.fixture(scope="module")
+def exo25_study():
+    return comitance_study(25.0, "exo")
+
+
+def _row(study, position):
+    return next(r for r in study.mechanism if r.position == position)
+
+
+def test_comitance_study_parts_sum_and_match_the_nine_gaze_table(exo25_study):
+    """The mechanism's sources sum to its totals, and its exact correction (the patient
+    eye's own equilibria) is the change of the version table's deviation (another code path:
+    versions.version_angles) in every gaze: the fellow eye is unoperated."""
+    s = exo25_study
+    for r in s.mechanism:
+        assert r.secant_stiffness_nmm_per_rad == pytest.approx(
+            r.secant_orbit_nmm_per_rad + sum(r.secant_by_muscle_nmm_per_rad.values()), rel=1e-9)
+        assert r.stiffness_nmm_per_rad == pytest.approx(
+            r.stiffness_orbit_nmm_per_rad + sum(r.stiffness_by_muscle_nmm_per_rad.values()),
+            rel=1e-9)
+        assert r.torque_change_nmm == pytest.approx(
+            sum(r.torque_change_by_muscle_nmm.values()), rel=1e-9)
+        # only the recessed LR's torque changes
+        assert abs(r.torque_change_by_muscle_nmm["MR"]) < 1e-12
+        pre = s.tables["gaze"]["preop"][r.position]
+        post = s.tables["gaze"]["postop"][r.position]
+        # exo +: an abducting correction is a larger exodeviation
+        assert r.correction_deg == pytest.approx(
+            math.degrees(math.atan(post / 100)) - math.degrees(math.atan(pre / 100)), abs=2e-3)
+        assert r.secant_stiffness_nmm_per_rad > 0 and r.stiffness_nmm_per_rad > 0
+
+
+@pytest.fixture(scope="module")
+def small_recessions():
+    """1 mm recessions, 15 PD: exo and eso on straight paths, exo on wrapped paths."""
+    return {(k, p): comitance_study(15.0, k, recession_mm=1.0, paths=p)
+            for k, p in (("exo", "straight"), ("eso", "straight"), ("exo", "wrapped"))}
+
+
+def test_comitance_study_first_newton_step_is_the_correction_of_a_small_surgery(
+        small_recessions):
+    """For a 1 mm recession the torque change over the tangent stiffness at the pre-op
+    position is the exact correction to a few per cent: the Jacobian, its sign and the
+    torque change are right (exo: LR, the correction adducts; eso: MR, it abducts)."""
+    for (kind, _), s in small_recessions.items():
+        for r in s.mechanism:
+            assert r.linear_correction_deg == pytest.approx(r.correction_deg, rel=0.05,
+                                                            abs=2e-3)
+            assert (r.correction_deg < 0) == (kind == "exo")
+
+
+def test_straight_paths_lose_a_small_recession_in_adduction(small_recessions):
+    """Why straight paths cannot give a comitant recession: the straight pulley-insertion
+    segment of an adducted eye's LR cuts through the globe, so moving the insertion 1 mm back
+    along the sclera barely shortens it: the recession removes < 10 % of its primary-gaze
+    torque at 25 deg of adduction. Wrapped on the globe the same 1 mm removes about the same
+    torque in every gaze (the muscle lies on the sclera there: 1 mm recessed = 1 mm slack)."""
+    straight = small_recessions[("exo", "straight")]
+    wrapped = small_recessions[("exo", "wrapped")]
+    prim, add = _row(straight, "primary"), _row(straight, "left")
+    assert abs(add.torque_change_nmm) < 0.1 * abs(prim.torque_change_nmm)
+    w = [-_row(wrapped, p).torque_change_nmm for p in ("primary", "right", "left")]
+    assert all(t > 0 for t in w) and min(w) / max(w) > 0.8
+
+
+def test_comitance_study_left_eye_mirrors(exo25_study, tmp_path):
+    """A left patient eye (the mirrored file): the same numbers, its abduction to the left."""
+    from pineye.model.patient import DEFAULT_PATIENT_FILE, mirrored, parse_patient_xml, to_urdf
+
+    left_file = tmp_path / "left.urdf"
+    left_file.write_text(to_urdf(mirrored(parse_patient_xml(DEFAULT_PATIENT_FILE.read_text()))))
+    left = comitance_study(25.0, "exo", patient=str(left_file))
+    assert left.side == "left"
+    assert left.drift_pd("gaze")["abduction"] == pytest.approx(
+        exo25_study.drift_pd("gaze")["abduction"], abs=1e-4)
+    assert left.drift_pd("gaze")["adduction"] == pytest.approx(
+        exo25_study.drift_pd("gaze")["adduction"], abs=1e-4)
+    mirror = {"primary": "primary", "right": "left", "left": "right"}
+    for r in exo25_study.mechanism:
+        m = _row(left, mirror[r.position])
+        assert m.torque_change_nmm == pytest.approx(r.torque_change_nmm, rel=1e-5)
+        assert m.secant_orbit_nmm_per_rad == pytest.approx(r.secant_orbit_nmm_per_rad, rel=1e-5)
+        assert m.correction_deg == pytest.approx(r.correction_deg, abs=1e-4)
+
+
+def test_comitance_study_mechanism_at_the_shipped_defaults(exo25_study):
+    """What drives the post-operative drift of a 25 PD exotropia after LR recession
+    (README, field of gaze): in abduction the recession removes more torque than in
+    primary gaze (the recessed LR's straight path loses moment arm), but the eye, corrected
+    from about 39 to 27 deg, is stiffer still, and the orbit's cubic term is nearly all of
+    that stiffening; in adduction the torque removed is about the same and the stiffness
+    rises from the orbit and the horizontal recti together. The drift is reported, not met:
+    issue 13 asks for <= 5 PD."""
+    s = exo25_study
+    prim, abd, add = _row(s, "primary"), _row(s, "right"), _row(s, "left")
+    assert abd.torque_change_nmm < 1.2 * prim.torque_change_nmm  # more abducting torque lost
+    rise = abd.secant_stiffness_nmm_per_rad - prim.secant_stiffness_nmm_per_rad
+    orbit_rise = abd.secant_orbit_nmm_per_rad - prim.secant_orbit_nmm_per_rad
+    assert rise > 0 and orbit_rise > 0.9 * rise
+    assert abs(add.torque_change_nmm - prim.torque_change_nmm) < 0.05 * abs(prim.torque_change_nmm)
+    add_rise = add.secant_stiffness_nmm_per_rad - prim.secant_stiffness_nmm_per_rad
+    rect_rise = sum(add.secant_by_muscle_nmm_per_rad[m] - prim.secant_by_muscle_nmm_per_rad[m]
+                    for m in ("LR", "MR"))
+    assert add_rise > 0 and rect_rise > 0.4 * add_rise
+    assert add.secant_orbit_nmm_per_rad > prim.secant_orbit_nmm_per_rad
+    d = s.drift_pd("gaze")
+    assert d["abduction"] == pytest.approx(5.24, abs=0.1)
+    assert d["adduction"] == pytest.approx(7.12, abs=0.1)
+    # the constant-offset reading: the same plant, so its post-op drift is smaller and its
+    # pre-op table loses > 5 PD in lateral gaze (test above)
+    c = s.drift_pd("constant")
+    assert abs(c["abduction"]) < 3.0 and abs(c["adduction"]) < 3.5
+
+
+def test_comitance_study_cli(capsys):
+    from pineye.cli import main
+
+    assert main(["study", "comitance", "--deviation", "15", "--eso", "--recession", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "post-op drift abd / add" in out and "MR recession 3" in out
+    assert main(["study", "comitance", "--deviation", "-3", "--exo"]) == 2
+    assert main(["study", "comitance", "--deviation", "25", "--exo", "--lateral", "nan"]) == 2

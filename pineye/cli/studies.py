@@ -1,5 +1,5 @@
 """Command-line layer of the studies: ``pineye validate``, ``pineye calibrate`` and
-``pineye study {myopia, sensitivity, activations}``.
+``pineye study {myopia, sensitivity, activations, ...}``.
 
 ``register(subparsers)`` is called by :func:`pineye.cli.build_parser`. Each command's func
 returns the text to print; the studies themselves never print (tqdm progress bars aside).
@@ -17,7 +17,8 @@ from ..errors import InputError
 # add_arguments(parser) and main(args) -> str. Registered when importable.
 STUDY_PLUGINS = {"activations": "activations and muscle forces over the field of gaze",
                  "assumptions": "myopic-eye modelling choices: -3/-6/-9 D minus emmetropic dose",
-                 "plantchecks": "plant checks: stiffness, forced duction, Collins' tensions"}
+                 "plantchecks": "plant checks: stiffness, forced duction, Collins' tensions",
+                 "comitance": "a surgery's effect across the field: drift and its mechanism"}
 
 
 def _fmt(value, spec=".2f", empty="-"):

@@ -124,20 +124,26 @@ def listing_rotation(abduction_rad: float, elevation_rad: float, side: float = 1
                                    jnp.asarray(side)))
 
 
-def listing_rotation_array(abduction_rad, elevation_rad, side):
-    r"""The rotation of :func:`listing_rotation` as pure JAX, unchecked and differentiable in
-    the angles (rad): :math:`R = \exp(\hat w)`, :math:`w = \arccos(g_x)\,(e_x \times
-    g)/|e_x \times g|` (module docstring), with the limit :math:`w = e_x \times g` at primary
-    gaze so that derivatives stay finite there."""
-    c = jnp.cos(elevation_rad)
-    g = jnp.array([c * jnp.cos(abduction_rad), jnp.sin(elevation_rad),
-                   side * c * jnp.sin(abduction_rad)])
+def listing_rotation_to(gaze):
+    r"""The Listing rotation taking the primary line of sight e_x to the unit vector ``gaze``
+    (3,), pure JAX: :math:`R = \exp(\hat w)`, :math:`w = \arccos(g_x)\,(e_x \times g)/|e_x
+    \times g|` (module docstring), with the limit :math:`w = e_x \times g` at primary gaze so
+    that derivatives stay finite there."""
+    g = gaze
     axis = jnp.array([0.0, -g[2], g[1]])  # e_x x g: lies in Listing's plane
     s2 = jnp.dot(axis, axis)
     small = s2 < 1e-30
     s = jnp.sqrt(jnp.where(small, 1.0, s2))
     factor = jnp.where(small, 1.0, jnp.arctan2(s, g[0]) / s)
     return exp_so3(factor * axis)
+
+
+def listing_rotation_array(abduction_rad, elevation_rad, side):
+    """The rotation of :func:`listing_rotation` as pure JAX, unchecked and differentiable in
+    the angles (rad): :func:`listing_rotation_to` of the gaze direction."""
+    c = jnp.cos(elevation_rad)
+    return listing_rotation_to(jnp.array([c * jnp.cos(abduction_rad), jnp.sin(elevation_rad),
+                                          side * c * jnp.sin(abduction_rad)]))
 
 
 _jit_listing = jax.jit(listing_rotation_array)
@@ -317,6 +323,32 @@ class InnervationCache:
                            np.stack([r[3] for r in rows]))
 
 
+def eye_command(e: EyeInVersion, horizontal_deg, vertical_deg, cache: InnervationCache):
+    """The innervation eye ``e`` receives at head-referenced gazes (deg, arrays (n,)).
+
+    Returns ``(start, activations, targets, residual_nm)``: rotations (n, 3, 3) to start each
+    equilibrium from (where the command holds the healthy twin), the activations (n, 6), the
+    targets (n, 3, 3: the twin's Listing rotations of the gazes themselves) and the largest
+    torque (N·m) the twin's QP left at a commanded gaze. The command is the twin's for the
+    gaze; with a comitant pathology (``offset_deg``, ``vertical_offset_deg``) the twin's for
+    gaze + offset (``offset_kind`` "gaze") or the twin's for the gaze plus the primary-gaze
+    innervation difference a(offset) - a(0), clipped to [0, 1] (``offset_kind`` "constant").
+    """
+    h = np.asarray(horizontal_deg, dtype=float)
+    v = np.asarray(vertical_deg, dtype=float)
+    inn = cache.get(e.healthy, e.head_sign * h, v)
+    residual = float(np.max(np.abs(inn.residual_torque_nm)))
+    if e.offset_deg and e.offset_kind == "constant":
+        ref = cache.get(e.healthy, [0.0, e.offset_deg], [0.0, 0.0])
+        acts = np.clip(inn.activations + (ref.activations[1] - ref.activations[0]), 0.0, 1.0)
+        return inn.targets, acts, inn.targets, residual
+    if e.offset_deg or e.vertical_offset_deg:
+        cmd = cache.get(e.healthy, e.head_sign * h + e.offset_deg, v + e.vertical_offset_deg)
+        residual = max(residual, float(np.max(np.abs(cmd.residual_torque_nm))))
+        return cmd.targets, cmd.activations, inn.targets, residual
+    return inn.targets, inn.activations, inn.targets, residual
+
+
 def version_angles(positions, eyes, cache: InnervationCache) -> VersionAngles:
     """Deviation of each eye (and the relative deviation) in each head-referenced position."""
     positions = tuple(positions)
@@ -330,24 +362,12 @@ def version_angles(positions, eyes, cache: InnervationCache) -> VersionAngles:
     residual = 0.0
     relative = np.zeros((len(positions), 3))
     for e in eyes:
-        inn = cache.get(e.healthy, e.head_sign * h, v)
-        residual = max(residual, float(np.max(np.abs(inn.residual_torque_nm))))
-        if e.offset_deg and e.offset_kind == "constant":
-            ref = cache.get(e.healthy, [0.0, e.offset_deg], [0.0, 0.0])
-            acts = np.clip(inn.activations + (ref.activations[1] - ref.activations[0]), 0.0, 1.0)
-            eye, target = eye_gaze_angles(inn.targets, acts, e.eye, what=f"{e.role} eye")
-        elif e.offset_deg or e.vertical_offset_deg:
-            # the command of gaze + offset, warm-started where it holds the healthy twin
-            cmd = cache.get(e.healthy, e.head_sign * h + e.offset_deg, v + e.vertical_offset_deg)
-            residual = max(residual, float(np.max(np.abs(cmd.residual_torque_nm))))
-            eye, _ = eye_gaze_angles(cmd.targets, cmd.activations, e.eye,
-                                     what=f"{e.role} eye")
-            s = float(e.healthy.side)
-            target = np.stack([np.array([s, 1.0, s]) * np.asarray(_fick(jnp.asarray(R)))
-                               for R in inn.targets])
-        else:
-            eye, target = eye_gaze_angles(inn.targets, inn.activations, e.eye,
-                                          what=f"{e.role} eye")
+        start, acts, targets, res = eye_command(e, h, v, cache)
+        residual = max(residual, res)
+        eye, _ = eye_gaze_angles(start, acts, e.eye, what=f"{e.role} eye")
+        s = float(e.healthy.side)
+        target = np.stack([np.array([s, 1.0, s]) * np.asarray(_fick(jnp.asarray(R)))
+                           for R in targets])
         d = eye - target
         per_eye[e.role] = d
         fick[e.role] = eye

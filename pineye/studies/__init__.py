@@ -142,3 +142,17 @@ def write_csv(path: Path, fieldnames, rows, *, comments=()) -> Path:
         w.writeheader()
         w.writerows(clean)
     return path
+
+
+def add_model_arguments(parser) -> None:
+    """The model choices a study command shares with the plans: activation objective, force
+    law, muscle paths, planning tone, and ``--json``."""
+    parser.add_argument("--objective", choices=("activation", "recruitment"), default=None,
+                        help="activation objective (default: the patient model's, activation)")
+    parser.add_argument("--force-law", choices=("lti", "hill"), default=None,
+                        help="muscle force law (default: the patient model's, lti)")
+    parser.add_argument("--paths", choices=("straight", "wrapped"), default=None,
+                        help="muscle paths (default: the patient model's, straight)")
+    parser.add_argument("--tone", type=float, default=None,
+                        help="planning tone (default: the shipped calibration's)")
+    parser.add_argument("--json", action="store_true", help="machine-readable output")

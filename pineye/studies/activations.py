@@ -60,10 +60,11 @@ import numpy as np
 
 from ..solvers.activation import DEFAULT_ALPHA, activations_holding_gaze, solve_activation_qp
 from ..solvers.activation import jit_torque_map
+from ..solvers.versions import listing_rotation_to
 from ..datafiles import bundled_rows
 from ..model.patient import MUSCLES
 from ..model.plant import activation_torque_map, muscle_state
-from ..model.rotations import exp_so3, fick_from_rotation, rotation_from_fick
+from ..model.rotations import fick_from_rotation, rotation_from_fick
 from ..units import GRAMS_FORCE_N, NMM_PER_NM
 from ..errors import InputError, SolverError
 
@@ -91,15 +92,6 @@ SUMMARY_JSON = "activation_study.json"
 # ----------------------------------------------------------------------------- compiled core
 
 
-def _listing_rotation(gaze):
-    """exp of the Listing's-plane rotation vector taking e_x to the unit vector ``gaze``."""
-    axis = jnp.array([0.0, -gaze[2], gaze[1]])  # e_x x g, in the head y-z plane
-    s = jnp.linalg.norm(axis)
-    angle = jnp.arctan2(s, gaze[0])
-    safe = jnp.where(s > 0, s, 1.0)
-    return exp_so3(jnp.where(s > 0, angle / safe, 0.0) * axis)
-
-
 def _fick_rotation(h_raw, v):
     return rotation_from_fick(h_raw, v, 0.0)
 
@@ -109,14 +101,14 @@ def _gaze_setup(gaze, h_raw, v, patient, rotations: str = "listing"):
     """Target rotations, their Fick angles and the torque maps (A, b) of all gazes: one
     compiled call. gaze (n, 3) unit head-frame vectors; h_raw, v (n,) raw Fick angles (rad)."""
     if rotations == "listing":
-        Rs = jax.vmap(_listing_rotation)(gaze)
+        Rs = jax.vmap(listing_rotation_to)(gaze)
     else:
         Rs = jax.vmap(_fick_rotation)(h_raw, v)
     A, b = jax.vmap(activation_torque_map, in_axes=(0, None))(Rs, patient)
     return Rs, jax.vmap(fick_from_rotation)(Rs), A, b
 
 
-_listing_rotations = jax.jit(jax.vmap(_listing_rotation))
+_listing_rotations = jax.jit(jax.vmap(listing_rotation_to))
 _fick_rotations = jax.jit(jax.vmap(_fick_rotation))
 
 

@@ -1,51 +1,312 @@
-r"""Which comitant (innervational) pathology: the command for gaze + deviation, or the command
-for gaze plus a constant innervation offset (issue 13).
+r"""Comitance across the field: which comitant (innervational) pathology, and why a surgery's
+effect changes with gaze (issue 13).
 
-Both give the patient's eye normal muscles and abnormal innervation, and both put it at the
-measured deviation in primary gaze. They differ away from it:
+**Two readings of a comitant deviation.** Both give the patient's eye normal muscles and
+abnormal innervation, and both put it at the measured deviation in primary gaze:
 
 * ``gaze`` (the default, :mod:`pineye.surgery.pathology`): the eye receives the healthy
   twin's command for its gaze + delta. Comitant before surgery by construction.
 * ``constant``: the eye receives the command for its gaze plus
-  :math:`\Delta a = a(\delta) - a(0)`, the primary-gaze difference, clipped to [0, 1]. Where the
-  least-activation QP switches the antagonist off (about 20 deg out of its field) the offset
-  is clipped away, so the deviation shrinks in lateral gaze.
+  :math:`\Delta a = a(\delta) - a(0)`, the primary-gaze difference, clipped to [0, 1] (a tonic
+  vergence-like offset added to every version command).
 
 The evidence that decides: basic exotropia is comitant before surgery (only 3 of 40 had a
 true lateral incomitance > 5 PD: Repka & Arnoldi 1991, J Pediatr Ophthalmol Strabismus
 28:125), and LR recession does not induce lateral incomitance (Yoon & Kim 2014, Br J
 Ophthalmol 98:1404; their criterion: a decrease of > 5 PD of the exodeviation in lateral
-gaze). :func:`compare` measures both on one case.
+gaze).
+
+**The mechanism** (:func:`comitance_study`). At each gaze the patient's eye is held by its
+command a at its pre-operative position :math:`R_0` (the equilibrium of the unoperated eye).
+The surgery changes the net torque there by :math:`\Delta\tau` (N·m, the abducting component
+of :math:`\tau_{post}(R_0, a) - \tau_{pre}(R_0, a)`), and the operated eye's horizontal
+stiffness at :math:`R_0` is
+
+.. math:: k = -\frac{\partial \tau_{abd}}{\partial \theta}
+          = k_{orbit} + \sum_i k_i \quad (\text{N·m/rad}),
+
+:math:`\theta` the abduction about the head's vertical axis, :math:`k_{orbit}` from the
+orbital tissue (:math:`k_1 + 3 k_3 q^2` per axis) and :math:`k_i` from muscle i (its tension
+slope times its moment arm, plus its tension times the moment arm's change). The first Newton
+step from :math:`R_0` gives the linear correction :math:`\Delta\theta \approx \Delta\tau / k`
+(rad); the study reports it beside the exact post-operative equilibrium. A surgery is
+comitant when :math:`\Delta\tau / k` is the same in every gaze: the drift of the post-operative
+table away from its primary-gaze value is the variation of the torque removed and of the
+stiffness (which source of it) over the field.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+from dataclasses import dataclass
 
-from ..solvers.versions import gaze_table, version_angles
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..checks import require_finite
+from ..errors import SolverError
+from ..model.patient import MUSCLES
+from ..model.plant import muscle_torques, orbital_torque
+from ..model.rotations import exp_so3
+from ..solvers.equilibrium import equilibrium_deviation, require_stable
+from ..solvers.versions import (DEFAULT_LATERAL_DEG, eye_command, gaze_table, lateral_positions,
+                                version_angles)
 from ..surgery.cases import eyes_in_version
 from ..surgery.procedures import plan_procedure
+from . import add_model_arguments
 
 OFFSET_KINDS = ("gaze", "constant")
+OFFSET_TITLES = {"gaze": "command for gaze + offset (default)",
+                 "constant": "constant innervation offset"}
+NM_TO_NMM = 1e3
 
 
-def _table(case, operations, positions, kind):
+def _abducting(tau, side):
+    # +y torque adducts a right eye (and abducts a left one)
+    return -side * tau[1]
+
+
+def _gaze_terms(R0, activations, pre, post):
+    """At rotation R0 with activations a: the abducting torque change (N·m) of the surgery,
+    per muscle (6,) and in all, and the operated eye's horizontal stiffness (N·m/rad): orbit
+    (scalar) and per muscle (6,)."""
+    side = post.side
+    axis = jnp.array([0.0, -1.0, 0.0]) * side  # abduction of this eye about the head vertical
+
+    def abducting_parts(t):
+        R = exp_so3(axis * t) @ R0
+        return (_abducting(muscle_torques(R, activations, post).T, side),
+                _abducting(orbital_torque(R, post), side))
+
+    removed = (_abducting(muscle_torques(R0, activations, post).T, side)
+               - _abducting(muscle_torques(R0, activations, pre).T, side))
+    d_muscles, d_orbit = jax.jacfwd(abducting_parts)(0.0)
+    return removed, -d_orbit, -d_muscles
+
+
+_terms = jax.jit(_gaze_terms)
+
+
+def _abducting_sources(R, activations, patient):
+    """Abducting torque (N·m) of each muscle (6,) and of the orbit at rotation R."""
+    side = patient.side
+    return (_abducting(muscle_torques(R, activations, patient).T, side),
+            _abducting(orbital_torque(R, patient), side))
+
+
+_sources = jax.jit(_abducting_sources)
+
+
+@dataclass(frozen=True)
+class GazeMechanism:
+    """What the surgery does to the patient's eye at one gaze, its command held."""
+
+    position: str
+    gaze_horizontal_deg: float  # head-referenced target
+    preop_abduction_deg: float  # the unoperated eye's abduction under its command
+    torque_change_nmm: float  # abducting torque the surgery adds at that position (N·mm)
+    torque_change_by_muscle_nmm: dict
+    correction_deg: float  # the exact post-operative equilibrium minus the pre-operative
+    # secant stiffness of the operated eye over the correction (N·m/rad x 1e3): torque change
+    # / correction, and each source's share (its torque change from R0 to R1 / correction)
+    secant_stiffness_nmm_per_rad: float
+    secant_orbit_nmm_per_rad: float
+    secant_by_muscle_nmm_per_rad: dict
+    # tangent stiffness at R0 and the first Newton step torque change / tangent stiffness
+    stiffness_nmm_per_rad: float
+    stiffness_orbit_nmm_per_rad: float
+    stiffness_by_muscle_nmm_per_rad: dict
+    linear_correction_deg: float
+
+
+@dataclass(frozen=True)
+class ComitanceStudy:
+    """Pre- and post-operative horizontal deviations (PD, + exo) in primary and lateral gaze
+    for both readings of a comitant deviation, and the mechanism at each gaze."""
+
+    description: str
+    deviation_pd: float
+    kind: str
+    side: str
+    lateral_deg: float
+    force_law: str
+    objective: str
+    paths: str
+    tone: float
+    tables: dict  # offset kind -> {"preop": {position: PD}, "postop": {position: PD}}
+    offset_kind: str  # the reading the mechanism rows are for
+    mechanism: tuple  # GazeMechanism per position (the patient's eye)
+    notes: list
+
+    def drift_pd(self, offset_kind: str) -> dict:
+        """Post-operative abduction and adduction minus primary (PD) for one reading."""
+        post = self.tables[offset_kind]["postop"]
+        abd, add = ("right", "left") if self.side == "right" else ("left", "right")
+        return {"abduction": post[abd] - post["primary"],
+                "adduction": post[add] - post["primary"]}
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["drift_pd"] = {k: self.drift_pd(k) for k in self.tables}
+        return d
+
+    def to_json(self, **kw) -> str:
+        return json.dumps(self.to_dict(), **kw)
+
+
+def _table(case, operations, positions, kind, cache):
     eyes = tuple(dataclasses.replace(e, offset_kind=kind)
                  for e in eyes_in_version(case, operations))
     return {r.position: r.horizontal_pd
-            for r in gaze_table(version_angles(positions, eyes, case.cache()))}
+            for r in gaze_table(version_angles(positions, eyes, cache))}
 
 
-def compare(deviation_pd: float = 25.0, kind: str = "exo", procedure: str = "unilateral",
-            lateral_deg: float = 25.0) -> dict:
-    """Horizontal deviation (PD) in primary, abduction and adduction gaze before and after the
-    planned ``procedure``, for each way the comitant offset enters (module docstring)."""
-    from ..solvers.versions import lateral_positions
+def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
+                    procedure: str = "unilateral", *, lateral_deg: float = DEFAULT_LATERAL_DEG,
+                    offset_kind: str = "gaze", **plan_kwargs) -> ComitanceStudy:
+    """Primary and lateral deviations before and after the planned ``procedure`` for both
+    readings of a comitant deviation, and at each gaze the torque the surgery changes and the
+    stiffness that turns it into rotation (module docstring). ``plan_kwargs`` go to
+    :func:`pineye.surgery.procedures.plan_procedure` (patient, force_law, objective, paths,
+    pulleys, tone, recession_mm, ...). The mechanism rows are for the patient's eye."""
+    from ..checks import choice
 
-    result = plan_procedure(deviation_pd, kind, procedure, lateral_deg=lateral_deg)
+    choice(offset_kind, "offset kind", OFFSET_KINDS)
+    result = plan_procedure(deviation_pd, kind, procedure, lateral_deg=lateral_deg,
+                            **plan_kwargs)
     positions = lateral_positions(lateral_deg)
-    out = {"procedure": result.description, "deviation_pd": deviation_pd, "kind": kind}
+    ops = result.operations_performed()
+    case = result.case
+    cache = case.cache()  # the healthy twins' commands, solved once for every table
+    tables = {k: {"preop": _table(case, (), positions, k, cache),
+                  "postop": _table(case, ops, positions, k, cache)} for k in OFFSET_KINDS}
+    pre_eye, post_eye = (next(dataclasses.replace(e, offset_kind=offset_kind)
+                              for e in eyes_in_version(case, o) if e.role == "patient")
+                         for o in ((), ops))
+    h = np.array([p.horizontal_deg for p in positions])
+    v = np.array([p.vertical_deg for p in positions])
+    start, acts, _, _ = eye_command(pre_eye, h, v, cache)
+    rows = []
+    for k, pos in enumerate(positions):
+        a = jnp.asarray(acts[k])
+        eq0, angles0 = equilibrium_deviation(a, pre_eye.eye, jnp.asarray(start[k]))
+        R0 = require_stable(eq0, f"the unoperated eye at {pos.name} gaze").rotation
+        eq1, angles1 = equilibrium_deviation(a, post_eye.eye, R0)
+        require_stable(eq1, f"the operated eye at {pos.name} gaze")
+        R1 = eq1.rotation
+        removed, k_orbit, k_muscles = (np.asarray(x) for x in
+                                       _terms(R0, a, pre_eye.eye, post_eye.eye))
+        k_total = float(k_orbit + np.sum(k_muscles))
+        abd0, abd1 = float(angles0[0]), float(angles1[0])
+        step = abd1 - abd0
+        (m0, o0), (m1, o1) = (_sources(R, a, post_eye.eye) for R in (R0, R1))
+        sec_m = -(np.asarray(m1) - np.asarray(m0)) / step
+        sec_o = -float(o1 - o0) / step
+        rows.append(GazeMechanism(
+            position=pos.name, gaze_horizontal_deg=float(pos.horizontal_deg),
+            preop_abduction_deg=math.degrees(abd0),
+            torque_change_nmm=float(np.sum(removed)) * NM_TO_NMM,
+            torque_change_by_muscle_nmm={m: float(x) * NM_TO_NMM
+                                         for m, x in zip(MUSCLES, removed)},
+            secant_stiffness_nmm_per_rad=float(sec_o + np.sum(sec_m)) * NM_TO_NMM,
+            secant_orbit_nmm_per_rad=sec_o * NM_TO_NMM,
+            secant_by_muscle_nmm_per_rad={m: float(x) * NM_TO_NMM
+                                          for m, x in zip(MUSCLES, sec_m)},
+            stiffness_nmm_per_rad=k_total * NM_TO_NMM,
+            stiffness_orbit_nmm_per_rad=float(k_orbit) * NM_TO_NMM,
+            stiffness_by_muscle_nmm_per_rad={m: float(x) * NM_TO_NMM
+                                             for m, x in zip(MUSCLES, k_muscles)},
+            linear_correction_deg=math.degrees(float(np.sum(removed)) / k_total),
+            correction_deg=math.degrees(abd1 - abd0)))
+    patient = case.patient_eye.model.patient
+    notes = ["the fellow eye fixes each target; deviations are of the patient's eye "
+             "(Hering's law, fellow eye = the patient eye's healthy twin)"]
+    if len(case.eyes) > 1:
+        notes.append("both eyes are operated: the tables are the relative deviation, the "
+                     "mechanism rows the patient's eye alone")
+    study = ComitanceStudy(
+        description=result.description, deviation_pd=float(deviation_pd), kind=kind,
+        side=case.patient_eye.model.side, lateral_deg=float(positions[1].horizontal_deg),
+        force_law=patient.law.name, objective=patient.objective.name, paths=patient.paths,
+        tone=float(case.tone), tables=tables, offset_kind=offset_kind, mechanism=tuple(rows),
+        notes=notes)
+    require_finite(study.to_dict(), "comitance study", SolverError)
+    return study
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def format_comitance_study(s: ComitanceStudy) -> str:
+    what = {"exo": "exotropia", "eso": "esotropia"}[s.kind]
+    abd, add = ("right", "left") if s.side == "right" else ("left", "right")
+    lines = [f"pineye study comitance: {s.deviation_pd:g} PD {what}, {s.description}; force "
+             f"law {s.force_law}, activation objective {s.objective}, muscle paths {s.paths}, "
+             f"tone {s.tone:.6g}",
+             f"  horizontal deviation PD (+ exo / - eso), {s.side} eye charted, lateral gaze "
+             f"{s.lateral_deg:g} deg:",
+             f"  {'comitant pathology':36s} | pre-op prim / abd / add | post-op prim / abd / "
+             f"add | post-op drift abd / add"]
     for k in OFFSET_KINDS:
-        out[k] = {"preop": _table(result.case, (), positions, k),
-                  "postop": _table(result.case, result.operations_performed(), positions, k)}
-    return out
+        pre, post = s.tables[k]["preop"], s.tables[k]["postop"]
+        d = s.drift_pd(k)
+        lines.append(f"  {OFFSET_TITLES[k]:36s} | {pre['primary']:+6.2f} {pre[abd]:+6.2f} "
+                     f"{pre[add]:+6.2f}    | {post['primary']:+6.2f} {post[abd]:+6.2f} "
+                     f"{post[add]:+6.2f}     | {d['abduction']:+6.2f} {d['adduction']:+6.2f}")
+    lines += ["",
+              f"  the surgery at each gaze ({OFFSET_TITLES[s.offset_kind]}), the patient's eye "
+              "under its command: the abducting torque it adds at the pre-op position (N·mm),",
+              "  the correction (deg, + abduction) = torque / the operated eye's secant "
+              "stiffness over the correction (N·mm/rad), by source; and the first Newton step",
+              "  (torque / tangent stiffness at the pre-op position)",
+              "  gaze     eye deg | torque | correction = torque / secant = orbit + " +
+              " + ".join(f"{m:>5s}" for m in MUSCLES) + " | tangent  step"]
+    for r in s.mechanism:
+        name = {abd: "abd", add: "add"}.get(r.position, "prim")
+        parts = " + ".join(f"{r.secant_by_muscle_nmm_per_rad[m]:+5.2f}" for m in MUSCLES)
+        lines.append(f"  {name} {r.gaze_horizontal_deg:+4.0f} {r.preop_abduction_deg:+7.2f} | "
+                     f"{r.torque_change_nmm:+6.3f} | {r.correction_deg:+7.2f} = "
+                     f"{r.secant_stiffness_nmm_per_rad:6.2f} = "
+                     f"{r.secant_orbit_nmm_per_rad:5.2f} + {parts} | "
+                     f"{r.stiffness_nmm_per_rad:6.2f} {r.linear_correction_deg:+6.2f}")
+    lines += [f"  note: {n}" for n in s.notes]
+    return "\n".join(lines)
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--deviation", type=float, required=True, metavar="PD",
+                   help="measured primary-gaze deviation, prism dioptres (> 0)")
+    kind = p.add_mutually_exclusive_group(required=True)
+    kind.add_argument("--exo", dest="kind", action="store_const", const="exo",
+                      help="exotropia (LR recession)")
+    kind.add_argument("--eso", dest="kind", action="store_const", const="eso",
+                      help="esotropia (MR recession)")
+    p.add_argument("--procedure", choices=("unilateral", "bilateral", "recess-resect"),
+                   default="unilateral", help="the planned surgery (default: unilateral)")
+    p.add_argument("--recession", type=float, default=None, metavar="MM",
+                   help="unilateral: recession to simulate, mm (default: the planned one on "
+                        "the 0.5 mm grid)")
+    p.add_argument("--offset", choices=OFFSET_KINDS, default="gaze",
+                   help="comitant reading the mechanism rows are for (default: gaze)")
+    p.add_argument("--lateral", type=float, default=DEFAULT_LATERAL_DEG, metavar="DEG",
+                   help=f"lateral gaze, deg (default {DEFAULT_LATERAL_DEG:g})")
+    p.add_argument("--patient", default=None, help="patient URDF (default: the bundled "
+                   "emmetropic eye)")
+    p.add_argument("--pulleys", choices=("active", "fixed"), default="active")
+    p.add_argument("--pathology", choices=("comitant", "overacting", "paretic"),
+                   default="comitant", help="what explains the deviation (default: comitant; "
+                   "the two readings differ only for it)")
+    add_model_arguments(p)
+
+
+def main(args) -> str:
+    extra = {} if args.recession is None else {"recession_mm": args.recession}
+    s = comitance_study(args.deviation, args.kind, args.procedure, lateral_deg=args.lateral,
+                        offset_kind=args.offset, patient=args.patient, pulleys=args.pulleys,
+                        pathology=args.pathology,
+                        force_law=args.force_law, objective=args.objective, paths=args.paths,
+                        tone=args.tone, **extra)
+    return s.to_json(indent=2) if args.json else format_comitance_study(s)

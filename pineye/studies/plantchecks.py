@@ -27,6 +27,7 @@ import numpy as np
 from ..model.plant import muscle_state, net_torque
 from ..solvers.activation import activations_holding_gaze
 from ..solvers.versions import listing_rotation
+from . import add_model_arguments
 
 G = 9.80665e-3  # N per gram-force
 SIMONSZ_STIFFNESS_G_PER_DEG = (0.52, 1.26)
@@ -139,15 +140,7 @@ def format_plant_checks(r: dict) -> str:
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--objective", choices=("activation", "recruitment"), default=None,
-                   help="activation objective (default: the patient model's, activation)")
-    p.add_argument("--force-law", choices=("lti", "hill"), default=None,
-                   help="muscle force law (default: the patient model's, lti)")
-    p.add_argument("--paths", choices=("straight", "wrapped"), default=None,
-                   help="muscle paths (default: the patient model's, straight)")
-    p.add_argument("--tone", type=float, default=None,
-                   help="planning tone (default: the shipped calibration's)")
-    p.add_argument("--json", action="store_true", help="machine-readable output")
+    add_model_arguments(p)
 
 
 def main(args) -> str:
