@@ -2,8 +2,9 @@
 calibration of the planning tone, the myopia study and the univariate sensitivity study.
 
 Modules: :mod:`.clinical` (the clinical tables as data), :mod:`.validation`,
-:mod:`.calibration`, :mod:`.myopia`, :mod:`.sensitivity`, :mod:`.figures` (matplotlib
-helpers). Each study returns plain results and writes files only when given an output
+:mod:`.calibration`, :mod:`.myopia`, :mod:`.sensitivity`, :mod:`.assumptions`,
+:mod:`.activations`, :mod:`.plantchecks` (published mechanics), :mod:`.comitance` (a
+surgery's drift across the field and its mechanism), :mod:`.figures` (matplotlib helpers). Each study returns plain results and writes files only when given an output
 directory; nothing here prints (progress bars go through tqdm and can be switched off).
 
 This module holds what the studies share: the shipped eye models and the output rules
