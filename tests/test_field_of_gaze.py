@@ -172,8 +172,9 @@ def exo25_study():
     return comitance_study(25.0, "exo")
 
 
-def _row(study, position):
-    return next(r for r in study.mechanism if r.position == position)
+def _row(study, position, component="horizontal"):
+    return next(r for r in study.mechanism
+                if r.position == position and r.component == component)
 
 
 def test_comitance_study_parts_sum_and_match_the_nine_gaze_table(exo25_study):
@@ -181,6 +182,9 @@ def test_comitance_study_parts_sum_and_match_the_nine_gaze_table(exo25_study):
     eye's own equilibria) is the change of the version table's deviation (another code path:
     versions.version_angles) in every gaze: the fellow eye is unoperated."""
     s = exo25_study
+    assert {(r.position, r.component) for r in s.mechanism} == {
+        ("primary", "horizontal"), ("right", "horizontal"), ("left", "horizontal"),
+        ("primary", "vertical"), ("up", "vertical"), ("down", "vertical")}
     for r in s.mechanism:
         assert r.secant_stiffness_nmm_per_rad == pytest.approx(
             r.secant_orbit_nmm_per_rad + sum(r.secant_by_muscle_nmm_per_rad.values()), rel=1e-9)
@@ -191,12 +195,13 @@ def test_comitance_study_parts_sum_and_match_the_nine_gaze_table(exo25_study):
             sum(r.torque_change_by_muscle_nmm.values()), rel=1e-9)
         # only the recessed LR's torque changes
         assert abs(r.torque_change_by_muscle_nmm["MR"]) < 1e-12
-        pre = s.tables["gaze"]["preop"][r.position]
-        post = s.tables["gaze"]["postop"][r.position]
-        # exo +: an abducting correction is a larger exodeviation
+        # exo +: an abducting correction is a larger exodeviation; hyper + is elevation
+        t = s.tables if r.component == "horizontal" else s.vertical_tables
+        pre, post = t["gaze"]["preop"][r.position], t["gaze"]["postop"][r.position]
         assert r.correction_deg == pytest.approx(
             math.degrees(math.atan(post / 100)) - math.degrees(math.atan(pre / 100)), abs=2e-3)
-        assert r.secant_stiffness_nmm_per_rad > 0 and r.stiffness_nmm_per_rad > 0
+        if r.component == "horizontal":
+            assert r.secant_stiffness_nmm_per_rad > 0 and r.stiffness_nmm_per_rad > 0
 
 
 @pytest.fixture(scope="module")
@@ -212,7 +217,7 @@ def test_comitance_study_first_newton_step_is_the_correction_of_a_small_surgery(
     position is the exact correction to a few per cent: the Jacobian, its sign and the
     torque change are right (exo: LR, the correction adducts; eso: MR, it abducts)."""
     for (kind, _), s in small_recessions.items():
-        for r in s.mechanism:
+        for r in (r for r in s.mechanism if r.component == "horizontal"):
             assert r.linear_correction_deg == pytest.approx(r.correction_deg, rel=0.05,
                                                             abs=2e-3)
             assert (r.correction_deg < 0) == (kind == "exo")
@@ -246,7 +251,7 @@ def test_comitance_study_left_eye_mirrors(exo25_study, tmp_path):
         exo25_study.drift_pd("gaze")["adduction"], abs=1e-4)
     mirror = {"primary": "primary", "right": "left", "left": "right"}
     for r in exo25_study.mechanism:
-        m = _row(left, mirror[r.position])
+        m = _row(left, mirror.get(r.position, r.position), r.component)
         assert m.torque_change_nmm == pytest.approx(r.torque_change_nmm, rel=1e-5)
         assert m.secant_orbit_nmm_per_rad == pytest.approx(r.secant_orbit_nmm_per_rad, rel=1e-5)
         assert m.correction_deg == pytest.approx(r.correction_deg, abs=1e-4)
@@ -289,3 +294,19 @@ def test_comitance_study_cli(capsys):
     assert "post-op drift abd / add" in out and "MR recession 3" in out
     assert main(["study", "comitance", "--deviation", "-3", "--exo"]) == 2
     assert main(["study", "comitance", "--deviation", "25", "--exo", "--lateral", "nan"]) == 2
+
+
+def test_a_recessed_lr_behind_the_centre_of_rotation_turns_depressor_in_up_gaze(exo25_study):
+    """The post-op vertical pattern after LR recession (README): the 9.5 mm recession puts
+    the LR's insertion behind the centre of rotation, so in up gaze it moves down with the
+    globe and the recessed LR adds a depressing torque there, an elevating one in down gaze,
+    almost none in primary gaze; the eye is then hypo in up gaze and hyper in down gaze."""
+    s = exo25_study
+    up, down, prim = (_row(s, p, "vertical") for p in ("up", "down", "primary"))
+    assert up.torque_change_nmm < 0 < down.torque_change_nmm
+    assert abs(prim.torque_change_nmm) < 0.05 * min(-up.torque_change_nmm,
+                                                    down.torque_change_nmm)
+    # the recessed LR is the source (the other muscles' torque is unchanged at R0)
+    assert up.torque_change_by_muscle_nmm["LR"] == pytest.approx(up.torque_change_nmm)
+    post = s.vertical_tables["gaze"]["postop"]
+    assert post["up"] < post["primary"] < post["down"]

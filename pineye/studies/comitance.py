@@ -33,6 +33,12 @@ step from :math:`R_0` gives the linear correction :math:`\Delta\theta \approx \D
 comitant when :math:`\Delta\tau / k` is the same in every gaze: the drift of the post-operative
 table away from its primary-gaze value is the variation of the torque removed and of the
 stiffness (which source of it) over the field.
+
+The same split is made about the elevation axis in primary, up and down gaze (the vertical
+rows). The secant split is exact for every row; it reads as a stiffness where the correction
+turns the eye about that axis alone. In the vertical rows of a horizontal surgery the eye also
+turns horizontally, and the coupling of that turn into the vertical torque is part of the
+secant; the torque change at R0 is then the clean quantity.
 """
 
 from __future__ import annotations
@@ -52,7 +58,7 @@ from ..model.patient import MUSCLES
 from ..model.plant import muscle_torques, orbital_torque
 from ..model.rotations import exp_so3
 from ..solvers.equilibrium import equilibrium_deviation, require_stable
-from ..solvers.versions import (DEFAULT_LATERAL_DEG, eye_command, gaze_table, lateral_positions,
+from ..solvers.versions import (DEFAULT_LATERAL_DEG, eye_command, gaze_table, nine_gaze_positions,
                                 version_angles)
 from ..surgery.cases import eyes_in_version
 from ..surgery.procedures import plan_procedure
@@ -62,42 +68,41 @@ OFFSET_KINDS = ("gaze", "constant")
 OFFSET_TITLES = {"gaze": "command for gaze + offset (default)",
                  "constant": "constant innervation offset"}
 NM_TO_NMM = 1e3
+MIN_SECANT_STEP_RAD = 1e-5  # below this correction the secant stiffness is not reported
 
 
-def _abducting(tau, side):
-    # +y torque adducts a right eye (and abducts a left one)
-    return -side * tau[1]
+def rotation_axis(component: str, side: float):
+    """The head-frame unit axis (3,) of abduction ("horizontal": -side * e_y, since +y torque
+    adducts a right eye) or elevation ("vertical": +e_z, either eye) of an eye of ``side``:
+    the axes of :func:`pineye.solvers.versions.listing_rotation_array` at primary gaze."""
+    if component == "horizontal":
+        return jnp.array([0.0, -1.0, 0.0]) * side
+    return jnp.array([0.0, 0.0, 1.0])
 
 
-def _gaze_terms(R0, activations, pre, post):
-    """At rotation R0 with activations a: the abducting torque change (N·m) of the surgery,
-    per muscle (6,) and in all, and the operated eye's horizontal stiffness (N·m/rad): orbit
+def _gaze_terms(R0, activations, pre, post, axis):
+    """At rotation R0 with activations a: the torque change (N·m) of the surgery along
+    ``axis``, per muscle (6,), and the operated eye's stiffness about it (N·m/rad): orbit
     (scalar) and per muscle (6,)."""
-    side = post.side
-    axis = jnp.array([0.0, -1.0, 0.0]) * side  # abduction of this eye about the head vertical
 
-    def abducting_parts(t):
+    def parts(t):
         R = exp_so3(axis * t) @ R0
-        return (_abducting(muscle_torques(R, activations, post).T, side),
-                _abducting(orbital_torque(R, post), side))
+        return muscle_torques(R, activations, post) @ axis, orbital_torque(R, post) @ axis
 
-    removed = (_abducting(muscle_torques(R0, activations, post).T, side)
-               - _abducting(muscle_torques(R0, activations, pre).T, side))
-    d_muscles, d_orbit = jax.jacfwd(abducting_parts)(0.0)
+    removed = (muscle_torques(R0, activations, post) - muscle_torques(R0, activations, pre)) @ axis
+    d_muscles, d_orbit = jax.jacfwd(parts)(0.0)
     return removed, -d_orbit, -d_muscles
 
 
 _terms = jax.jit(_gaze_terms)
 
 
-def _abducting_sources(R, activations, patient):
-    """Abducting torque (N·m) of each muscle (6,) and of the orbit at rotation R."""
-    side = patient.side
-    return (_abducting(muscle_torques(R, activations, patient).T, side),
-            _abducting(orbital_torque(R, patient), side))
+def _torque_sources(R, activations, patient, axis):
+    """Torque (N·m) along ``axis`` of each muscle (6,) and of the orbit at rotation R."""
+    return muscle_torques(R, activations, patient) @ axis, orbital_torque(R, patient) @ axis
 
 
-_sources = jax.jit(_abducting_sources)
+_sources = jax.jit(_torque_sources)
 
 
 @dataclass(frozen=True)
@@ -105,16 +110,19 @@ class GazeMechanism:
     """What the surgery does to the patient's eye at one gaze, its command held."""
 
     position: str
+    component: str  # "horizontal" (abduction +) or "vertical" (elevation +)
     gaze_horizontal_deg: float  # head-referenced target
-    preop_abduction_deg: float  # the unoperated eye's abduction under its command
-    torque_change_nmm: float  # abducting torque the surgery adds at that position (N·mm)
+    gaze_vertical_deg: float
+    preop_angle_deg: float  # the unoperated eye's abduction (or elevation) under its command
+    torque_change_nmm: float  # abducting (elevating) torque the surgery adds there (N·mm)
     torque_change_by_muscle_nmm: dict
     correction_deg: float  # the exact post-operative equilibrium minus the pre-operative
     # secant stiffness of the operated eye over the correction (N·m/rad x 1e3): torque change
     # / correction, and each source's share (its torque change from R0 to R1 / correction)
-    secant_stiffness_nmm_per_rad: float
-    secant_orbit_nmm_per_rad: float
-    secant_by_muscle_nmm_per_rad: dict
+    # (None where the correction is below MIN_SECANT_STEP_RAD)
+    secant_stiffness_nmm_per_rad: float | None
+    secant_orbit_nmm_per_rad: float | None
+    secant_by_muscle_nmm_per_rad: dict | None
     # tangent stiffness at R0 and the first Newton step torque change / tangent stiffness
     stiffness_nmm_per_rad: float
     stiffness_orbit_nmm_per_rad: float
@@ -136,9 +144,13 @@ class ComitanceStudy:
     objective: str
     paths: str
     tone: float
-    tables: dict  # offset kind -> {"preop": {position: PD}, "postop": {position: PD}}
+    tables: dict  # offset kind -> {"preop": {position: H PD}, "postop": {position: H PD}}
+    # offset kind -> {"preop": {position: V PD}, "postop": ...} in primary, up and down gaze
+    # (+ = the charted, patient eye hyper)
+    vertical_tables: dict
     offset_kind: str  # the reading the mechanism rows are for
-    mechanism: tuple  # GazeMechanism per position (the patient's eye)
+    mechanism: tuple  # GazeMechanism (the patient's eye): horizontal in primary and lateral
+    # gaze, vertical in primary, up and down gaze
     notes: list
 
     def drift_pd(self, offset_kind: str) -> dict:
@@ -157,11 +169,45 @@ class ComitanceStudy:
         return json.dumps(self.to_dict(), **kw)
 
 
-def _table(case, operations, positions, kind, cache):
+def _tables(case, operations, positions, kind, cache):
     eyes = tuple(dataclasses.replace(e, offset_kind=kind)
                  for e in eyes_in_version(case, operations))
-    return {r.position: r.horizontal_pd
-            for r in gaze_table(version_angles(positions, eyes, cache))}
+    rows = gaze_table(version_angles(positions, eyes, cache))
+    return ({r.position: r.horizontal_pd for r in rows if r.gaze_vertical_deg == 0.0},
+            {r.position: r.vertical_pd for r in rows if r.gaze_horizontal_deg == 0.0})
+
+
+def _mechanism_row(pos, component, a, R0, R1, angle0, angle1, pre, post, axis):
+    """One GazeMechanism: the torque change along ``axis`` at R0, the secant stiffness over
+    the correction R0 -> R1 by source, the tangent stiffness at R0 and the Newton step."""
+    removed, k_orbit, k_muscles = (np.asarray(x) for x in _terms(R0, a, pre, post, axis))
+    k_total = float(k_orbit + np.sum(k_muscles))
+    step = angle1 - angle0
+    secant = None
+    if abs(step) >= MIN_SECANT_STEP_RAD:  # a secant over no rotation is undefined
+        (m0, o0), (m1, o1) = (_sources(R, a, post, axis) for R in (R0, R1))
+        sec_m = -(np.asarray(m1) - np.asarray(m0)) / step
+        sec_o = -float(o1 - o0) / step
+        secant = dict(
+            secant_stiffness_nmm_per_rad=float(sec_o + np.sum(sec_m)) * NM_TO_NMM,
+            secant_orbit_nmm_per_rad=sec_o * NM_TO_NMM,
+            secant_by_muscle_nmm_per_rad={m: float(x) * NM_TO_NMM
+                                          for m, x in zip(MUSCLES, sec_m)})
+    else:
+        secant = dict(secant_stiffness_nmm_per_rad=None, secant_orbit_nmm_per_rad=None,
+                      secant_by_muscle_nmm_per_rad=None)
+    return GazeMechanism(
+        position=pos.name, component=component, gaze_horizontal_deg=float(pos.horizontal_deg),
+        gaze_vertical_deg=float(pos.vertical_deg), preop_angle_deg=math.degrees(angle0),
+        torque_change_nmm=float(np.sum(removed)) * NM_TO_NMM,
+        torque_change_by_muscle_nmm={m: float(x) * NM_TO_NMM for m, x in zip(MUSCLES, removed)},
+        correction_deg=math.degrees(step),
+        **secant,
+        stiffness_nmm_per_rad=k_total * NM_TO_NMM,
+        stiffness_orbit_nmm_per_rad=float(k_orbit) * NM_TO_NMM,
+        stiffness_by_muscle_nmm_per_rad={m: float(x) * NM_TO_NMM
+                                         for m, x in zip(MUSCLES, k_muscles)},
+        linear_correction_deg=math.degrees(float(np.sum(removed)) / k_total))
 
 
 def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
@@ -177,18 +223,23 @@ def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
     choice(offset_kind, "offset kind", OFFSET_KINDS)
     result = plan_procedure(deviation_pd, kind, procedure, lateral_deg=lateral_deg,
                             **plan_kwargs)
-    positions = lateral_positions(lateral_deg)
+    positions = nine_gaze_positions(lateral_deg)[:5]  # primary, right, left, up, down
     ops = result.operations_performed()
     case = result.case
     cache = case.cache()  # the healthy twins' commands, solved once for every table
-    tables = {k: {"preop": _table(case, (), positions, k, cache),
-                  "postop": _table(case, ops, positions, k, cache)} for k in OFFSET_KINDS}
+    tables, vertical = {}, {}
+    for k in OFFSET_KINDS:
+        (h_pre, v_pre), (h_post, v_post) = (_tables(case, o, positions, k, cache)
+                                            for o in ((), ops))
+        tables[k] = {"preop": h_pre, "postop": h_post}
+        vertical[k] = {"preop": v_pre, "postop": v_post}
     pre_eye, post_eye = (next(dataclasses.replace(e, offset_kind=offset_kind)
                               for e in eyes_in_version(case, o) if e.role == "patient")
                          for o in ((), ops))
     h = np.array([p.horizontal_deg for p in positions])
     v = np.array([p.vertical_deg for p in positions])
     start, acts, _, _ = eye_command(pre_eye, h, v, cache)
+    side = float(pre_eye.eye.side)
     rows = []
     for k, pos in enumerate(positions):
         a = jnp.asarray(acts[k])
@@ -197,39 +248,24 @@ def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
         eq1, angles1 = equilibrium_deviation(a, post_eye.eye, R0)
         require_stable(eq1, f"the operated eye at {pos.name} gaze")
         R1 = eq1.rotation
-        removed, k_orbit, k_muscles = (np.asarray(x) for x in
-                                       _terms(R0, a, pre_eye.eye, post_eye.eye))
-        k_total = float(k_orbit + np.sum(k_muscles))
-        abd0, abd1 = float(angles0[0]), float(angles1[0])
-        step = abd1 - abd0
-        (m0, o0), (m1, o1) = (_sources(R, a, post_eye.eye) for R in (R0, R1))
-        sec_m = -(np.asarray(m1) - np.asarray(m0)) / step
-        sec_o = -float(o1 - o0) / step
-        rows.append(GazeMechanism(
-            position=pos.name, gaze_horizontal_deg=float(pos.horizontal_deg),
-            preop_abduction_deg=math.degrees(abd0),
-            torque_change_nmm=float(np.sum(removed)) * NM_TO_NMM,
-            torque_change_by_muscle_nmm={m: float(x) * NM_TO_NMM
-                                         for m, x in zip(MUSCLES, removed)},
-            secant_stiffness_nmm_per_rad=float(sec_o + np.sum(sec_m)) * NM_TO_NMM,
-            secant_orbit_nmm_per_rad=sec_o * NM_TO_NMM,
-            secant_by_muscle_nmm_per_rad={m: float(x) * NM_TO_NMM
-                                          for m, x in zip(MUSCLES, sec_m)},
-            stiffness_nmm_per_rad=k_total * NM_TO_NMM,
-            stiffness_orbit_nmm_per_rad=float(k_orbit) * NM_TO_NMM,
-            stiffness_by_muscle_nmm_per_rad={m: float(x) * NM_TO_NMM
-                                             for m, x in zip(MUSCLES, k_muscles)},
-            linear_correction_deg=math.degrees(float(np.sum(removed)) / k_total),
-            correction_deg=math.degrees(abd1 - abd0)))
+        for component, c in (("horizontal", 0), ("vertical", 1)):
+            if (c == 0 and pos.vertical_deg != 0.0) or (c == 1 and pos.horizontal_deg != 0.0):
+                continue
+            rows.append(_mechanism_row(pos, component, a, R0, R1, float(angles0[c]),
+                                       float(angles1[c]), pre_eye.eye, post_eye.eye,
+                                       rotation_axis(component, side)))
     patient = case.patient_eye.model.patient
     notes = ["the fellow eye fixes each target; deviations are of the patient's eye "
              "(Hering's law, fellow eye = the patient eye's healthy twin)"]
+    notes.append("vertical rows: the secant includes the coupling of the horizontal "
+                 "correction into the vertical torque; the torque change is the clean quantity")
     if len(case.eyes) > 1:
         notes.append("both eyes are operated: the tables are the relative deviation, the "
                      "mechanism rows the patient's eye alone")
     study = ComitanceStudy(
         description=result.description, deviation_pd=float(deviation_pd), kind=kind,
         side=case.patient_eye.model.side, lateral_deg=float(positions[1].horizontal_deg),
+        vertical_tables=vertical,
         force_law=patient.law.name, objective=patient.objective.name, paths=patient.paths,
         tone=float(case.tone), tables=tables, offset_kind=offset_kind, mechanism=tuple(rows),
         notes=notes)
@@ -256,22 +292,35 @@ def format_comitance_study(s: ComitanceStudy) -> str:
         lines.append(f"  {OFFSET_TITLES[k]:36s} | {pre['primary']:+6.2f} {pre[abd]:+6.2f} "
                      f"{pre[add]:+6.2f}    | {post['primary']:+6.2f} {post[abd]:+6.2f} "
                      f"{post[add]:+6.2f}     | {d['abduction']:+6.2f} {d['adduction']:+6.2f}")
-    lines += ["",
+    vt = s.vertical_tables[s.offset_kind]
+    lines += [f"  vertical deviation PD (+ = {s.side} eye hyper), {OFFSET_TITLES[s.offset_kind]}: "
+              "pre-op prim / up / down "
+              + " ".join(f"{vt['preop'][q]:+6.2f}" for q in ("primary", "up", "down"))
+              + " | post-op " + " ".join(f"{vt['postop'][q]:+6.2f}"
+                                         for q in ("primary", "up", "down")),
+              "",
               f"  the surgery at each gaze ({OFFSET_TITLES[s.offset_kind]}), the patient's eye "
-              "under its command: the abducting torque it adds at the pre-op position (N·mm),",
-              "  the correction (deg, + abduction) = torque / the operated eye's secant "
-              "stiffness over the correction (N·mm/rad), by source; and the first Newton step",
-              "  (torque / tangent stiffness at the pre-op position)",
-              "  gaze     eye deg | torque | correction = torque / secant = orbit + " +
-              " + ".join(f"{m:>5s}" for m in MUSCLES) + " | tangent  step"]
-    for r in s.mechanism:
-        name = {abd: "abd", add: "add"}.get(r.position, "prim")
-        parts = " + ".join(f"{r.secant_by_muscle_nmm_per_rad[m]:+5.2f}" for m in MUSCLES)
-        lines.append(f"  {name} {r.gaze_horizontal_deg:+4.0f} {r.preop_abduction_deg:+7.2f} | "
-                     f"{r.torque_change_nmm:+6.3f} | {r.correction_deg:+7.2f} = "
-                     f"{r.secant_stiffness_nmm_per_rad:6.2f} = "
-                     f"{r.secant_orbit_nmm_per_rad:5.2f} + {parts} | "
-                     f"{r.stiffness_nmm_per_rad:6.2f} {r.linear_correction_deg:+6.2f}")
+              "under its command: the torque it adds at the pre-op position (N·mm),",
+              "  the correction (deg) = torque / the operated eye's secant stiffness over the "
+              "correction (N·mm/rad), by source; and the first Newton step",
+              "  (torque / tangent stiffness at the pre-op position)"]
+    for component, sign in (("horizontal", "abduction"), ("vertical", "elevation")):
+        lines.append(f"  {component} (+ = {sign})  eye deg | torque | correction = torque / "
+                     "secant = orbit + " + " + ".join(f"{m:>5s}" for m in MUSCLES)
+                     + " | tangent  step")
+        for r in (r for r in s.mechanism if r.component == component):
+            name = {abd: "abd", add: "add"}.get(r.position, r.position[:4])
+            gaze = r.gaze_horizontal_deg if component == "horizontal" else r.gaze_vertical_deg
+            if r.secant_by_muscle_nmm_per_rad is None:
+                secant = f"{'-':>6s} = " + " + ".join(f"{'-':>5s}" for _ in range(7))
+            else:
+                secant = (f"{r.secant_stiffness_nmm_per_rad:6.2f} = "
+                          f"{r.secant_orbit_nmm_per_rad:5.2f} + "
+                          + " + ".join(f"{r.secant_by_muscle_nmm_per_rad[m]:+5.2f}"
+                                       for m in MUSCLES))
+            lines.append(f"  {name:5s} {gaze:+4.0f}            {r.preop_angle_deg:+7.2f} | "
+                         f"{r.torque_change_nmm:+6.3f} | {r.correction_deg:+7.2f} = {secant} | "
+                         f"{r.stiffness_nmm_per_rad:6.2f} {r.linear_correction_deg:+6.2f}")
     lines += [f"  note: {n}" for n in s.notes]
     return "\n".join(lines)
 
