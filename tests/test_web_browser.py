@@ -93,6 +93,8 @@ def test_plan_in_a_real_browser(server, page, tmp_path):
     assert float(dose) == pytest.approx(expected.rounded_recession_mm)
     assert f"{expected.rounded_recession_mm:.1f} mm" in page.inner_text("#dose")
     assert "Recess LR" in page.inner_text("#advice")
+    assert page.inner_text("#model-pathology") == expected.pathology  # the form's default
+    assert page.inner_text("#model-paths") == expected.paths
 
     ng = nine_gaze(25.0, "exo")
     for table, rows in (("#ninegaze-pre", ng.preop), ("#ninegaze-post", ng.postop)):

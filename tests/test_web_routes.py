@@ -61,7 +61,7 @@ def test_form_page(client):
     r = client.get("/")
     assert r.status_code == 200
     for name in ("eye", "direction", "deviation", "m_primary", "m_up-left", "refraction",
-                 "axial_length", "patient_file", "procedure", "cap"):
+                 "axial_length", "patient_file", "procedure", "cap", *service.MODEL_FIELDS):
         assert f'name="{name}"' in r.text
     assert "not implemented" in r.text  # the nine-position fit, said on the form
     assert "default-src 'none'" in r.headers["content-security-policy"]
@@ -89,18 +89,25 @@ def test_plan_page_says_what_the_cli_says(client, capsys):
     assert ng_out.strip() in text  # the nine-gaze table, as `pineye ninegaze` prints it
 
 
-@pytest.mark.parametrize("procedure, extra", [("bilateral", []),
-                                              ("recess-resect", [])])
+@pytest.mark.parametrize("procedure, extra", [("bilateral", {}),
+                                              ("recess-resect", {}),
+                                              ("bilateral", {"pathology": "overacting",
+                                                             "paths": "wrapped"})])
 def test_two_muscle_pages_and_json(client, capsys, procedure, extra):
-    form = dict(GOOD, deviation="40", procedure=procedure)
+    """The two-muscle plans are the CLI's, with the model choices the form gives."""
+    form = dict(GOOD, deviation="40", procedure=procedure, **extra)
     r = client.post("/plan", data=form)
     assert r.status_code == 200, page_text(r)
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in extra.items()]
     code, out, _ = cli_run(capsys, ["plan", "--deviation", "40", "--exo", "--procedure",
-                                    procedure, "--json"])
+                                    procedure, "--json", *flags])
     assert code == 0
     api = client.post("/api/plan", data=form)
     assert api.status_code == 200
     assert without_timings(api.json()) == without_timings(json.loads(out))
+    for k, v in extra.items():
+        assert api.json()[k] == v
+        assert f'id="model-{k.replace("_", "-")}">{v}<' in r.text
 
 
 def test_json_api_is_the_cli_json(client, capsys):
@@ -113,6 +120,76 @@ def test_json_api_is_the_cli_json(client, capsys):
         assert r.status_code == 200
         assert r.headers["content-type"].startswith("application/json")
         assert without_timings(r.json()) == expected
+
+
+PARETIC_ESO = dict(GOOD, direction="eso", deviation="20", pathology="paretic")
+
+
+def nine_gaze_cells(page: str, table: str) -> dict:
+    """{position: horizontal PD} of a nine-gaze table of the result page."""
+    body = page[page.index(f'id="{table}"'):]
+    body = body[:body.index("</table>")]
+    return {p: float(v) for p, v in re.findall(r'data-position="([a-z-]+)"[^>]*>([-+0-9.]+)<',
+                                               body)}
+
+
+def test_paretic_esotropia_grows_in_abduction(client):
+    """pathology=paretic plans an LR palsy for an esotropia (the CLI's --pathology paretic):
+    the JSON names it, the lateral rectus carries a force ratio below 1, and the patient
+    eye's esotropia is larger in abduction than in primary gaze (the palsied muscle pulls
+    least where it is the agonist), larger than in adduction too."""
+    api = client.post("/api/plan", data=PARETIC_ESO)
+    assert api.status_code == 200, api.text
+    d = api.json()
+    assert (d["pathology"], d["pathology_muscle"], d["muscle"]) == ("paretic", "LR", "MR")
+    assert 0 < d["force_ratio"] < 1
+    r = client.post("/plan", data=PARETIC_ESO)
+    assert r.status_code == 200, page_text(r)
+    assert 'id="model-pathology">paretic<' in r.text
+    assert "pathology: paretic: LR maximal force" in page_text(r)  # the plan text
+    pre = nine_gaze_cells(r.text, "ninegaze-pre")
+    assert pre["primary"] == pytest.approx(-20.0, abs=0.1)
+    # the right eye abducts in right gaze (the nine-gaze text's own label says so)
+    assert re.search(r"^\s+right abd\b", page_text(r), re.M)
+    assert pre["right"] < pre["primary"] < pre["left"]
+
+
+def test_dose_response_is_the_plans_eye():
+    """The dose-response curve is the planned eye's (its pathology and command): at 0 mm it
+    is the measured deviation, and it crosses zero at the plan's exact recession."""
+    import numpy as np
+
+    for form in (GOOD, PARETIC_ESO):
+        result = service.plan_from_form(form)
+        dr, p = result.dose_response, result.plan_json
+        sign = 1.0 if p["kind"] == "exo" else -1.0
+        assert dr.recessions_mm[0] == 0.0
+        assert dr.horizontal_pd[0] == pytest.approx(sign * p["deviation_pd"], abs=0.05)
+        xs, ys = np.array(dr.recessions_mm), np.array(dr.horizontal_pd)
+        k = np.searchsorted(xs, p["recession_mm"])
+        assert ys[k - 1] * sign > 0 > ys[k] * sign  # the sign change brackets r*
+
+
+def test_wrapped_paths_are_named_in_the_result(client):
+    form = dict(GOOD, paths="wrapped")
+    r = client.post("/plan", data=form)
+    assert r.status_code == 200, page_text(r)
+    assert 'id="model-paths">wrapped<' in r.text
+    assert "muscle paths: wrapped" in page_text(r)  # the plan text
+    assert "muscle paths wrapped" in page_text(r)  # the nine-gaze text
+    assert client.post("/api/plan", data=form).json()["paths"] == "wrapped"
+    assert '<option value="wrapped" selected>' in r.text  # the form keeps the choice
+
+
+@pytest.mark.parametrize("name", service.MODEL_FIELDS)
+def test_bad_model_choice_names_its_field(client, name):
+    flag = "--" + name.replace("_", "-")
+    api = client.post("/api/plan", data=dict(GOOD, **{name: "foo"}))
+    assert api.status_code == 400
+    assert api.json()["field"] == name
+    assert api.json()["error"].startswith(f"argument {flag}: invalid choice: 'foo'")
+    r = client.post("/plan", data=dict(GOOD, **{name: "foo"}))
+    assert r.status_code == 400 and f'id="error-{name}"' in r.text
 
 
 def test_generated_left_myopic_eye(client):
@@ -173,6 +250,8 @@ CLI_EQUIVALENTS = [
     ({"refraction": "-3", "axial_length": "25"},
      ["patient", "--refraction=-3", "--axial-length=25", "--out=OUT"]),
     ({"eye": "top"}, ["patient", "--side=top", "--out=OUT"]),
+    ({"pathology": "foo"}, ["plan", "--deviation=25", "--exo", "--pathology=foo"]),
+    ({"paths": "bent"}, ["plan", "--deviation=25", "--exo", "--paths=bent"]),
 ]
 
 
@@ -270,7 +349,8 @@ def test_malformed_bodies_are_4xx(client, body, ctype):
 
 
 FIELDS = ("eye", "direction", "deviation", "procedure", "cap", "share", "resect_cap",
-          "criterion", "refraction", "axial_length", "m_primary", "m_right")
+          "criterion", "refraction", "axial_length", "m_primary", "m_right",
+          *service.MODEL_FIELDS)
 
 
 @settings(deadline=None, max_examples=40, suppress_health_check=[HealthCheck.function_scoped_fixture])

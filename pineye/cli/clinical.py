@@ -250,13 +250,34 @@ def add_plan_procedure_flags(parser: argparse.ArgumentParser) -> None:
     add_decision_flags(parser)
 
 
+def unilateral_outputs(p, *, lateral_deg: float, patient=None) -> tuple:
+    """(incomitance report, JSON dict, text) of a one-muscle planning.Plan, as ``pineye
+    plan`` prints it: the plan, its lateral incomitance at ``lateral_deg`` (deg) before and
+    after the recession on the 0.5 mm grid, and, when the recession exceeds its cap, the
+    two-muscle alternatives (bilateral recession, recess-resect) for the same deviation and
+    model choices. ``patient`` overrides the plan's patient (a PatientModel held in memory,
+    as the web page's)."""
+    from ..clinical.ninegaze import incomitance_report
+    from ..surgery.procedures import format_alternatives, two_muscle_alternatives
+
+    report = incomitance_report(p, lateral_deg=lateral_deg, patient=patient)
+    alternatives = (two_muscle_alternatives(p, patient=patient, lateral_deg=lateral_deg)
+                    if p.exceeds_cap else [])
+    d = p.to_dict()
+    d["incomitance"] = report.to_dict()
+    d["two_muscle_alternatives"] = [a.to_dict() for a in alternatives]
+    text = format_plan(p) + "\n  lateral incomitance: " + report.summary()
+    if alternatives:
+        text += "\n  two-muscle alternatives:\n" + format_alternatives(alternatives)
+    return report, d, text
+
+
 def plan_command(args) -> str:
     """``pineye plan`` with the clinical additions: --procedure routing, the lateral
     incomitance of every plan, and the two-muscle alternatives of a unilateral plan beyond
     its cap. Works with or without the flags of :func:`add_plan_procedure_flags`."""
-    from ..clinical.ninegaze import incomitance_report
     from ..surgery.planning import plan
-    from ..surgery.procedures import format_alternatives, format_procedure_plan, plan_procedure, two_muscle_alternatives
+    from ..surgery.procedures import format_procedure_plan, plan_procedure
 
     from .decide import prepare
 
@@ -294,24 +315,17 @@ def plan_command(args) -> str:
                  force_law=getattr(args, "force_law", None),
                  objective=getattr(args, "objective", None),
                  paths=getattr(args, "paths", None))
-    report = incomitance_report(p, lateral_deg=lateral)
-    alternatives = two_muscle_alternatives(p, lateral_deg=lateral) if p.exceeds_cap else []
+    _, d, text = unilateral_outputs(p, lateral_deg=lateral)
 
     extra_json, extra_text = decision_outputs(args, p)
     if args.json:
         import json
 
-        d = p.to_dict()
-        d["incomitance"] = report.to_dict()
-        d["two_muscle_alternatives"] = [a.to_dict() for a in alternatives]
         d.update(extra_json)
         return json.dumps(d, indent=2)
-    text = format_plan(p) + "\n  lateral incomitance: " + report.summary()
-    if alternatives:
-        text += "\n  two-muscle alternatives:\n" + format_alternatives(alternatives)
-        if getattr(args, "_measurements", None) is not None:
-            text += ("\n  (the two-muscle alternatives explain the measured primary deviation "
-                     "alone, not the fitted field)")
+    if d["two_muscle_alternatives"] and getattr(args, "_measurements", None) is not None:
+        text += ("\n  (the two-muscle alternatives explain the measured primary deviation "
+                 "alone, not the fitted field)")
     return text + extra_text
 
 

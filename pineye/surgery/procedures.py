@@ -151,6 +151,7 @@ class ProcedurePlan:
     force_law: str = ""  # the muscle force law (pineye.model.forcelaw)
     paths: str = ""  # the muscle paths (pineye.model.paths)
     objective: str = ""  # the activation objective (pineye.model.objective)
+    pathology: str = ""  # what explains the deviation (pineye.surgery.pathology)
 
     def operations_performed(self) -> tuple[Operation, ...]:
         """The rounded (0.5 mm grid, capped) operations the post-operative outputs use."""
@@ -222,7 +223,7 @@ def _result(procedure, description, case, pm, pulleys, eyes, doses, residual, ro
         candidates=candidates, incomitance=inc, advice=advice, assumptions=assumptions,
         wall_time_s=time.perf_counter() - t_start, case=case,
         force_law=force_law_name(pm.patient), paths=paths_name(pm.patient),
-        objective=objective_name(pm.patient),
+        objective=objective_name(pm.patient), pathology=case.patient_eye.pathology,
     )
     require_finite(result.to_dict(), f"{procedure} plan")
     return result
@@ -499,8 +500,8 @@ def format_procedure_plan(result: ProcedurePlan) -> str:
     lines = [f"pineye procedure: {result.procedure} for {result.deviation_pd:g} PD {dev}, "
              f"patient {result.patient} ({result.side} eye)",
              f"  pulleys {result.pulleys}; alpha {result.alpha:g}, tone {result.tone:g}; "
-             f"force law {result.force_law}; objective {result.objective}; muscle paths "
-             f"{result.paths}", ""]
+             f"pathology {result.pathology}; force law {result.force_law}; objective "
+             f"{result.objective}; muscle paths {result.paths}", ""]
     for e in result.eyes:
         lines.append(f"  {e.role} eye ({e.side}): {e.muscle} force x{e.force_ratio:.3f} "
                      f"explains {e.share_pd:.2f} PD")

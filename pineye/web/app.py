@@ -51,7 +51,7 @@ SECURITY_HEADERS = [
     (b"cache-control", b"no-store"),
 ]
 FORM_FIELDS = ("eye", "direction", "deviation", "procedure", "cap", "share", "resect_cap",
-               "criterion", "refraction", "axial_length") + tuple(
+               "criterion", "refraction", "axial_length") + service.MODEL_FIELDS + tuple(
                    f"m_{p}" for p in service.POSITIONS)
 
 
@@ -173,6 +173,7 @@ def _context(request, values, *, result=None, errors=None, general=None):
     return {"request": request, "values": values, "result": result, "errors": errors or {},
             "general": general or [], "positions": service.CHART_ROWS,
             "procedures": service.PROCEDURES, "warm": request.app.state.warm,
+            "model_choices": service.model_choices(),
             "max_upload_kb": service.MAX_UPLOAD_BYTES // 1024,
             "nine_fit_notice": service.NINE_FIT_NOTICE,
             "nine_open": any(k.startswith("m_") and v for k, v in values.items())

@@ -27,14 +27,13 @@ import numpy as np
 # --- the library (today's module layout; issue 10 moves these: fix the imports here only)
 from ..checks import require_finite
 from ..cli import clinical as _cli_clinical
-from ..cli import common as _cli_common
 from ..cli import decide as _cli_decide
 from ..cli import run as _cli
 from ..clinical import hess as _hess
 from ..clinical import ninegaze as _clinical
 from ..errors import InputError, NoSolutionError
 from ..model import variants as _variants
-from ..model.patient import MUSCLES, load_patient_text, to_urdf
+from ..model.patient import load_patient_text, to_urdf
 from ..solvers.versions import DEFAULT_LATERAL_DEG as _DEFAULT_LATERAL_DEG
 from ..surgery import planning as _planning
 from ..surgery import procedures as _procedures
@@ -70,7 +69,11 @@ FLAG_FIELDS = {"--deviation": "deviation", "--exo": "direction", "--eso": "direc
                "--cap": "cap", "--procedure": "procedure", "--share": "share",
                "--resect-cap": "resect_cap", "--criterion": "criterion",
                "--refraction": "refraction",
-               "--axial-length": "axial_length", "--side": "eye"}
+               "--axial-length": "axial_length", "--side": "eye",
+               "--pathology": "pathology", "--force-law": "force_law",
+               "--objective": "objective", "--paths": "paths"}
+# The model choices of `pineye plan` on the form: field <- the plan parser's destination.
+MODEL_FIELDS = ("pathology", "force_law", "objective", "paths")
 # Library messages start with what they are about.
 MESSAGE_FIELDS = (("deviation", "deviation"), ("a ", "deviation"), ("kind", "direction"),
                   ("cap", "cap"), ("resection cap", "resect_cap"), ("no default", "resect_cap"),
@@ -123,6 +126,14 @@ def _cli_parser(command: str) -> argparse.ArgumentParser:
     raise RuntimeError(f"pineye's CLI has no {command!r} command")
 
 
+def model_choices() -> dict:
+    """{form field: (choices, default, help)} of the model choices, as ``pineye plan`` takes
+    them (a default of None: the patient model's own; help: the flag's help text)."""
+    actions = {a.dest: a for a in _cli_parser("plan")._actions}
+    return {name: (tuple(actions[name].choices), actions[name].default, actions[name].help)
+            for name in MODEL_FIELDS}
+
+
 def _parse_cli(command: str, argv: list[str]) -> argparse.Namespace:
     try:
         args = _cli_parser(command).parse_args(argv)
@@ -163,6 +174,16 @@ class PlanRequest:
     measured: dict | None = None  # nine-position table, horizontal PD (+ exo)
     deviation_from_table: bool = False
     uncertainty: bool = False  # dose under uncertainty (pineye plan --uncertainty)
+    # the model (pineye plan --pathology/--force-law/--objective/--paths; None: the model's)
+    pathology: str = "comitant"
+    force_law: str | None = None
+    objective: str | None = None
+    paths: str | None = None
+
+    def model_kwargs(self) -> dict:
+        """The model-choice keywords of planning.plan, plan_procedure and dose_uncertainty."""
+        return dict(pathology=self.pathology, force_law=self.force_law,
+                    objective=self.objective, paths=self.paths)
 
 
 def _text(form, name: str) -> str:
@@ -231,6 +252,9 @@ def read_form(form, upload: tuple[str, bytes] | None = None) -> PlanRequest:
     for name, flag in two_muscle.items():
         if _text(form, name):
             argv.append(f"{flag}={_text(form, name)}")
+    for name in MODEL_FIELDS:
+        if _text(form, name):
+            argv.append(f"--{name.replace('_', '-')}={_text(form, name)}")
     if direction and direction not in ("exo", "eso"):
         # not a CLI flag: the library's own message for a bad kind
         _planning_message(lambda: _planning.check_pathology_input(1.0, direction, None))
@@ -274,7 +298,9 @@ def read_form(form, upload: tuple[str, bytes] | None = None) -> PlanRequest:
                        axial_length_mm=pargs.axial_length, patient_text=text,
                        patient_filename=name, measured=measured,
                        deviation_from_table=from_table,
-                       uncertainty=_text(form, "uncertainty") in ("on", "1", "true", "yes"))
+                       uncertainty=_text(form, "uncertainty") in ("on", "1", "true", "yes"),
+                       pathology=args.pathology, force_law=args.force_law,
+                       objective=args.objective, paths=args.paths)
 
 
 def _planning_message(fn):
@@ -358,46 +384,44 @@ class PlanResult:
 
 def _plan_unilateral(req: PlanRequest, pm):
     """`pineye plan` (cli_clinical.plan_command) with the patient model passed through."""
-    p = _planning.plan(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm)
-    report = _clinical.incomitance_report(p, lateral_deg=DEFAULT_LATERAL_DEG, patient=pm)
-    alternatives = (_procedures.two_muscle_alternatives(p, patient=pm,
-                                                        lateral_deg=DEFAULT_LATERAL_DEG)
-                    if p.exceeds_cap else [])
-    d = p.to_dict()
-    d["incomitance"] = report.to_dict()
-    d["two_muscle_alternatives"] = [a.to_dict() for a in alternatives]
-    text = _cli_common.format_plan(p) + "\n  lateral incomitance: " + report.summary()
-    if alternatives:
-        text += "\n  two-muscle alternatives:\n" + _procedures.format_alternatives(alternatives)
+    p = _planning.plan(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm,
+                       **req.model_kwargs())
+    report, d, text = _cli_clinical.unilateral_outputs(p, lateral_deg=DEFAULT_LATERAL_DEG,
+                                                       patient=pm)
     return p, report, d, text
 
 
-def _dose_response(pm, muscle, force_ratio, activations, cap_mm, exact_mm, planned_mm,
-                   caption) -> DoseResponse:
-    """Deviation left (horizontal PD) against the recession of ``muscle``, 0 to past the cap
-    and the exact dose, in the eye with its fitted pathology; unstable points are left out."""
+def _dose_response(p, pm, planned_mm, caption) -> DoseResponse:
+    """Deviation left (horizontal PD) against the recession of the one-muscle plan ``p``'s
+    muscle, 0 to past the cap and the exact dose, in the patient's eye of the plan (its
+    pathology, force law, objective and paths; ``pm`` the request's patient model);
+    unstable points are left out."""
+    eye = case_from_plan(p, pm).patient_eye
     top_range = RECESSION_SEARCH_RANGE_M[1] / MM
-    top = min(top_range, max(cap_mm, exact_mm or 0.0) + 1.0)
+    top = min(top_range, max(p.cap_mm, p.recession_mm) + 1.0)
     rs = np.linspace(0.0, top, DOSE_POINTS)
-    mask = _planning.MUSCLE_MASKS[muscle]
+    mask = _planning.MUSCLE_MASKS[eye.muscle]
+    # the muscle carrying the force ratio when it is not the recessed one (paretic)
+    sick = None if eye.pathology_muscle in (None, eye.muscle) else eye.mask
+    args = (eye.model, eye.primary_activations, mask, eye.force_ratio)
     xs, ys = [], []
     for k in range(0, DOSE_POINTS, 3):
         chunk = [float(r) for r in rs[k:k + 3]]
         try:
-            devs = _planning.simulate_recessions(pm, activations, mask, force_ratio, chunk)
+            devs = _planning.simulate_recessions(*args, chunk, sick)
             pairs = zip(chunk, devs)
         except NoSolutionError:
             pairs = []
             for r in chunk:
                 try:
-                    pairs.append((r, _planning.simulate_recession(pm, activations, mask,
-                                                                  force_ratio, r)))
+                    pairs.append((r, _planning.simulate_recession(*args, r, sick)))
                 except NoSolutionError:
                     pass
         for r, d in pairs:
             xs.append(r)
             ys.append(d.horizontal_pd)
-    return DoseResponse(muscle, pm.side, xs, ys, planned_mm, exact_mm, cap_mm, caption)
+    return DoseResponse(eye.muscle, pm.side, xs, ys, planned_mm, p.recession_mm, p.cap_mm,
+                        caption)
 
 
 def compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
@@ -436,8 +460,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         residual, advice, inc = p.rounded_residual.horizontal_pd, p.advice, report.summary()
         t["plan"] = time.perf_counter()
         dose = None if not clinical else _dose_response(
-            pm, p.muscle, p.force_ratio, np.array([p.healthy_activations[m] for m in MUSCLES]),
-            p.cap_mm, p.recession_mm, p.rounded_recession_mm,
+            p, pm, p.rounded_recession_mm,
             f"one-muscle {p.muscle} recession, {pm.side} eye; planned "
             f"{p.rounded_recession_mm:.1f} mm")
     else:
@@ -446,6 +469,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
                                        criterion=req.criterion)}[req.procedure]
         r = _procedures.plan_procedure(req.deviation_pd, req.kind, req.procedure, patient=pm,
                                        cap_mm=req.cap_mm, lateral_deg=DEFAULT_LATERAL_DEG,
+                                       **req.model_kwargs(),
                                        **{k: v for k, v in extra.items() if v is not None})
         plan_json = r.to_dict()
         text = _procedures.format_procedure_plan(r)
@@ -458,11 +482,10 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         dose = None
         if clinical:  # the one-muscle curve for reference: what one recession alone leaves
             try:
-                p = _planning.plan(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm)
+                p = _planning.plan(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm,
+                                   **req.model_kwargs())
                 dose = _dose_response(
-                    pm, p.muscle, p.force_ratio,
-                    np.array([p.healthy_activations[m] for m in MUSCLES]), p.cap_mm,
-                    p.recession_mm, None,
+                    p, pm, None,
                     f"for reference: one-muscle {p.muscle} recession alone, {pm.side} eye "
                     f"(the {req.procedure} doses are in the plan)")
             except USER_ERRORS as exc:
@@ -482,7 +505,8 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         rr = (dict(resect_cap_mm=req.resect_cap_mm, criterion=req.criterion)
               if req.procedure == "recess-resect" else {})
         u = dose_uncertainty(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm,
-                             draws=UNCERTAINTY_DRAWS, procedure=req.procedure, **rr)
+                             draws=UNCERTAINTY_DRAWS, procedure=req.procedure,
+                             **req.model_kwargs(), **rr)
         plan_json = dict(plan_json, uncertainty=u.to_dict())
         text += "\n" + format_uncertainty(u)
         t["uncertainty"] = time.perf_counter()
