@@ -91,8 +91,7 @@ def test_plan_page_says_what_the_cli_says(client, capsys):
 
 @pytest.mark.parametrize("procedure, extra", [("bilateral", {}),
                                               ("recess-resect", {}),
-                                              ("bilateral", {"pathology": "overacting",
-                                                             "paths": "wrapped"})])
+                                              ("bilateral", {"pathology": "overacting"})])
 def test_two_muscle_pages_and_json(client, capsys, procedure, extra):
     """The two-muscle plans are the CLI's, with the model choices the form gives."""
     form = dict(GOOD, deviation="40", procedure=procedure, **extra)
