@@ -118,6 +118,19 @@ def test_recess_resect_split_search(alternatives35):
                                            for c in equal.candidates if c.feasible))
 
 
+def test_procedure_text_names_each_eyes_pathology(alternatives35):
+    """The per-eye line says what explains the share: the comitant offset (not a force ratio
+    of 1), or the paretic antagonist's force (the LR for an esotropia's MR surgery)."""
+    bil = alternatives35["bilateral"]
+    assert all(e.pathology == "comitant" and e.pathology_muscle is None for e in bil.eyes)
+    text = format_procedure_plan(bil)
+    assert "innervational offset" in text and "force x1.000" not in text
+    paretic = plan_procedure(20.0, "eso", "bilateral", pathology="paretic")
+    e = paretic.eyes[0]
+    assert e.muscle == "MR" and e.pathology_muscle == "LR" and e.force_ratio < 1.0
+    assert f"LR force x{e.force_ratio:.3f} (paretic)" in format_procedure_plan(paretic)
+
+
 def test_tight_caps_leave_a_residual_and_are_never_exceeded():
     rr = plan_procedure(35.0, "exo", "recess-resect", cap_mm=5.0, resect_cap_mm=2.0)
     assert not rr.within_caps

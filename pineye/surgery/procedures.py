@@ -110,12 +110,26 @@ class SplitCandidate:
 
 @dataclass(frozen=True)
 class EyeShare:
+    """How one eye's pathology explains its share of the deviation (PD): comitant, the
+    command of gaze + ``offset_deg`` of abduction; otherwise ``pathology_muscle``'s F_max
+    times ``force_ratio`` (overacting: the operated ``muscle``; paretic: its antagonist)."""
+
     role: str
     patient: str
     side: str
-    muscle: str
+    muscle: str  # the operated muscle
     share_pd: float
     force_ratio: float
+    pathology: str = ""
+    pathology_muscle: str | None = None
+    offset_deg: float = 0.0
+
+    def summary(self) -> str:
+        if self.pathology == "comitant":
+            return (f"innervational offset {self.offset_deg:+.2f} deg of abduction explains "
+                    f"{self.share_pd:.2f} PD")
+        return (f"{self.pathology_muscle or self.muscle} force x{self.force_ratio:.3f} "
+                f"({self.pathology}) explains {self.share_pd:.2f} PD")
 
 
 @dataclass(frozen=True)
@@ -231,7 +245,9 @@ def _result(procedure, description, case, pm, pulleys, eyes, doses, residual, ro
 
 def _share(eye: EyeCase, side: str | None = None) -> EyeShare:
     return EyeShare(eye.role, patient_label(eye.model), eye.model.side if side is None else side,
-                    eye.muscle, eye.share_pd, eye.force_ratio)
+                    eye.muscle, eye.share_pd, eye.force_ratio, eye.pathology,
+                    eye.pathology_muscle or (None if eye.pathology == "comitant" else eye.muscle),
+                    eye.offset_deg)
 
 
 # ----------------------------------------------------------------------------- procedures
@@ -503,8 +519,7 @@ def format_procedure_plan(result: ProcedurePlan) -> str:
              f"pathology {result.pathology}; force law {result.force_law}; objective "
              f"{result.objective}; muscle paths {result.paths}", ""]
     for e in result.eyes:
-        lines.append(f"  {e.role} eye ({e.side}): {e.muscle} force x{e.force_ratio:.3f} "
-                     f"explains {e.share_pd:.2f} PD")
+        lines.append(f"  {e.role} eye ({e.side}): {e.summary()}")
     lines.append("")
     for d in result.doses:
         chord = "" if d.chord_mm is None else f", chord {d.chord_mm:.2f} mm"
