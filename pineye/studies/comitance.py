@@ -80,28 +80,20 @@ def rotation_axis(component: str, side: float):
     return jnp.array([0.0, 0.0, 1.0])
 
 
-def _gaze_terms(R0, activations, pre, post, axis):
-    """At rotation R0 with activations a: the torque change (N·m) of the surgery along
-    ``axis``, per muscle (6,), and the operated eye's stiffness about it (N·m/rad): orbit
-    (scalar) and per muscle (6,)."""
-
-    def parts(t):
-        R = exp_so3(axis * t) @ R0
-        return muscle_torques(R, activations, post) @ axis, orbital_torque(R, post) @ axis
-
-    removed = (muscle_torques(R0, activations, post) - muscle_torques(R0, activations, pre)) @ axis
-    d_muscles, d_orbit = jax.jacfwd(parts)(0.0)
-    return removed, -d_orbit, -d_muscles
-
-
-_terms = jax.jit(_gaze_terms)
-
-
 def _torque_sources(R, activations, patient, axis):
     """Torque (N·m) along ``axis`` of each muscle (6,) and of the orbit at rotation R."""
     return muscle_torques(R, activations, patient) @ axis, orbital_torque(R, patient) @ axis
 
 
+def _tangent_stiffness(R0, activations, patient, axis):
+    """The eye's stiffness about ``axis`` at R0 (N·m/rad): -d(torque along axis)/d(turn),
+    per muscle (6,) and of the orbit."""
+    turned = lambda t: _torque_sources(exp_so3(axis * t) @ R0, activations, patient, axis)
+    d_muscles, d_orbit = jax.jacfwd(turned)(0.0)
+    return -d_muscles, -d_orbit
+
+
+_stiffness = jax.jit(_tangent_stiffness)
 _sources = jax.jit(_torque_sources)
 
 
@@ -180,22 +172,22 @@ def _tables(case, operations, positions, kind, cache):
 def _mechanism_row(pos, component, a, R0, R1, angle0, angle1, pre, post, axis):
     """One GazeMechanism: the torque change along ``axis`` at R0, the secant stiffness over
     the correction R0 -> R1 by source, the tangent stiffness at R0 and the Newton step."""
-    removed, k_orbit, k_muscles = (np.asarray(x) for x in _terms(R0, a, pre, post, axis))
+    (m_pre, _), (m0, o0), (m1, o1) = ((np.asarray(m), float(o)) for m, o in
+                                      (_sources(R0, a, pre, axis), _sources(R0, a, post, axis),
+                                       _sources(R1, a, post, axis)))
+    removed = m0 - m_pre  # the surgery changes the muscles' torque only
+    k_muscles, k_orbit = (np.asarray(x) for x in _stiffness(R0, a, post, axis))
     k_total = float(k_orbit + np.sum(k_muscles))
     step = angle1 - angle0
-    secant = None
+    secant = dict(secant_stiffness_nmm_per_rad=None, secant_orbit_nmm_per_rad=None,
+                  secant_by_muscle_nmm_per_rad=None)
     if abs(step) >= MIN_SECANT_STEP_RAD:  # a secant over no rotation is undefined
-        (m0, o0), (m1, o1) = (_sources(R, a, post, axis) for R in (R0, R1))
-        sec_m = -(np.asarray(m1) - np.asarray(m0)) / step
-        sec_o = -float(o1 - o0) / step
+        sec_m, sec_o = -(m1 - m0) / step, -(o1 - o0) / step
         secant = dict(
             secant_stiffness_nmm_per_rad=float(sec_o + np.sum(sec_m)) * NM_TO_NMM,
             secant_orbit_nmm_per_rad=sec_o * NM_TO_NMM,
             secant_by_muscle_nmm_per_rad={m: float(x) * NM_TO_NMM
                                           for m, x in zip(MUSCLES, sec_m)})
-    else:
-        secant = dict(secant_stiffness_nmm_per_rad=None, secant_orbit_nmm_per_rad=None,
-                      secant_by_muscle_nmm_per_rad=None)
     return GazeMechanism(
         position=pos.name, component=component, gaze_horizontal_deg=float(pos.horizontal_deg),
         gaze_vertical_deg=float(pos.vertical_deg), preop_angle_deg=math.degrees(angle0),
