@@ -148,11 +148,15 @@ def write_csv(path: Path, fieldnames, rows, *, comments=()) -> Path:
 def add_model_arguments(parser) -> None:
     """The model choices a study command shares with the plans: activation objective, force
     law, muscle paths, planning tone, and ``--json``."""
-    parser.add_argument("--objective", choices=("activation", "recruitment"), default=None,
+    from ..model.forcelaw import FORCE_LAWS
+    from ..model.objective import OBJECTIVES
+    from ..model.paths import PATHS
+
+    parser.add_argument("--objective", choices=OBJECTIVES, default=None,
                         help="activation objective (default: the patient model's, activation)")
-    parser.add_argument("--force-law", choices=("lti", "hill"), default=None,
+    parser.add_argument("--force-law", choices=FORCE_LAWS, default=None,
                         help="muscle force law (default: the patient model's, lti)")
-    parser.add_argument("--paths", choices=("straight", "wrapped"), default=None,
+    parser.add_argument("--paths", choices=PATHS, default=None,
                         help="muscle paths (default: the patient model's, straight)")
     parser.add_argument("--tone", type=float, default=None,
                         help="planning tone (default: the shipped calibration's)")

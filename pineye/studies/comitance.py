@@ -61,7 +61,8 @@ from ..solvers.equilibrium import equilibrium_deviation, require_stable
 from ..solvers.versions import (DEFAULT_LATERAL_DEG, eye_command, gaze_table, nine_gaze_positions,
                                 version_angles)
 from ..surgery.cases import eyes_in_version
-from ..surgery.procedures import plan_procedure
+from ..surgery.pathology import PATHOLOGIES
+from ..surgery.procedures import PROCEDURES, plan_procedure
 from . import add_model_arguments
 
 OFFSET_KINDS = ("gaze", "constant")
@@ -325,7 +326,7 @@ def add_arguments(p) -> None:
                       help="exotropia (LR recession)")
     kind.add_argument("--eso", dest="kind", action="store_const", const="eso",
                       help="esotropia (MR recession)")
-    p.add_argument("--procedure", choices=("unilateral", "bilateral", "recess-resect"),
+    p.add_argument("--procedure", choices=PROCEDURES,
                    default="unilateral", help="the planned surgery (default: unilateral)")
     p.add_argument("--recession", type=float, default=None, metavar="MM",
                    help="unilateral: recession to simulate, mm (default: the planned one on "
@@ -337,7 +338,7 @@ def add_arguments(p) -> None:
     p.add_argument("--patient", default=None, help="patient URDF (default: the bundled "
                    "emmetropic eye)")
     p.add_argument("--pulleys", choices=("active", "fixed"), default="active")
-    p.add_argument("--pathology", choices=("comitant", "overacting", "paretic"),
+    p.add_argument("--pathology", choices=PATHOLOGIES,
                    default="comitant", help="what explains the deviation (default: comitant; "
                    "the two readings differ only for it)")
     add_model_arguments(p)
