@@ -303,3 +303,19 @@ def test_hess_figure_leaves_the_matplotlib_backend_alone(exo25):
     before = matplotlib.get_backend()
     fig = hess_figure(hess_chart_for(exo25))
     assert len(fig.axes) == 1 and matplotlib.get_backend() == before
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_gaze_axis_turns_toward_abduction_and_elevation_for_either_eye(side):
+    """A small turn about gaze_axis('horizontal') abducts the eye by that angle in clinical
+    signs (right and left eye alike), one about gaze_axis('vertical') elevates it; any other
+    component is refused by name."""
+    from pineye.solvers.versions import clinical_fick, gaze_axis
+
+    t = 0.01
+    h = np.asarray(clinical_fick(exp_so3(gaze_axis("horizontal", side) * t), side))
+    v = np.asarray(clinical_fick(exp_so3(gaze_axis("vertical", side) * t), side))
+    np.testing.assert_allclose(h, [t, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(v, [0.0, t, 0.0], atol=1e-12)
+    with pytest.raises(PineyeError, match="torsional"):
+        gaze_axis("torsional", side)

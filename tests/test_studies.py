@@ -229,6 +229,14 @@ def test_myopia_study_on_a_small_grid(tmp_path):
     assert m9.residual_with_emmetropic_dose_pd > 1.0
     assert m9.recession_mm > emm.recession_mm
     assert abs(m9.residual_uncapped_rounded_pd) < 4.0
+    # the large-angle residuals are those of the eye the plan explains (its default,
+    # comitant pathology), not of a force-ratio refit of the same deviation
+    pm9 = planning.resolve_patient(myopia.resolve_eyes(["m9"])[0].path)
+    p35 = planning.plan(35, "exo", patient=pm9, tone=TONE)
+    assert m9.residual_at_cap_pd == pytest.approx(p35.residual_at_cap.horizontal_pd, abs=1e-9)
+    sim = planning.simulate(m9.uncapped_rounded_mm, 35, "exo", patient=pm9, tone=TONE,
+                            cap_mm=m9.uncapped_rounded_mm)
+    assert m9.residual_uncapped_rounded_pd == pytest.approx(sim.after.horizontal_pd, abs=1e-9)
     written = read_rows(tmp_path / "myopia_recessions.csv")
     assert len(written) == 4 and all(r["status"] == "ok" for r in written)
     with pytest.raises(FileExistsError):

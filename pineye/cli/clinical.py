@@ -10,7 +10,7 @@ from pathlib import Path
 from .common import add_pathology_flags, format_plan, format_simulation
 from ..errors import InputError
 
-PROCEDURE_CHOICES = ("unilateral", "bilateral", "recess-resect")
+from ..surgery.procedures import PROCEDURES as PROCEDURE_CHOICES
 # The flag of each procedure option (the keyword names of surgery.procedures.plan_procedure).
 OPTION_FLAGS = {"recession_mm": "--recession", "fellow_patient": "--fellow-patient",
                 "share": "--share", "resect_cap_mm": "--resect-cap", "criterion": "--criterion"}

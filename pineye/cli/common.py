@@ -74,6 +74,12 @@ def format_simulation(s) -> str:
 
 
 def add_pathology_flags(parser: argparse.ArgumentParser, deviation_required: bool = True) -> None:
+    from ..model.forcelaw import FORCE_LAWS
+    from ..model.objective import OBJECTIVES
+    from ..model.patient import PULLEYS
+    from ..model.paths import PATHS
+    from ..surgery.pathology import DEFAULT_PATHOLOGY, PATHOLOGIES
+
     parser.add_argument("--deviation", type=float, required=deviation_required,
                         metavar="PD", help="measured primary-gaze deviation, prism dioptres (> 0)")
     kind = parser.add_mutually_exclusive_group(required=True)
@@ -87,21 +93,20 @@ def add_pathology_flags(parser: argparse.ArgumentParser, deviation_required: boo
                         "emmetropic eye)")
     parser.add_argument("--cap", type=float, metavar="MM",
                         help="safety cap on the recession, mm (default per muscle: LR 10, MR 6.5)")
-    parser.add_argument("--pulleys", choices=("active", "fixed"), default="active")
-    parser.add_argument("--pathology", choices=("comitant", "overacting", "paretic"),
-                        default="comitant",
+    parser.add_argument("--pulleys", choices=PULLEYS, default="active")
+    parser.add_argument("--pathology", choices=PATHOLOGIES, default=DEFAULT_PATHOLOGY,
                         help="what explains the deviation: comitant (default; innervational: "
                         "the eye receives the command for gaze + deviation), overacting (the "
                         "operated muscle's F_max scaled up) or paretic (its antagonist's F_max "
                         "scaled down, e.g. an LR palsy for --eso)")
-    parser.add_argument("--force-law", choices=("lti", "hill"), default=None,
+    parser.add_argument("--force-law", choices=FORCE_LAWS, default=None,
                         help="muscle force law: lti (length-tension-innervation, default) or "
                         "hill (Hill/Millard, the seed paper's)")
-    parser.add_argument("--objective", choices=("activation", "recruitment"), default=None,
+    parser.add_argument("--objective", choices=OBJECTIVES, default=None,
                         help="activation objective of the QP: activation (a uniform tone "
                         "target, default) or recruitment (the tone target graded in eye "
                         "position as motoneurons are recruited; pineye.model.objective)")
-    parser.add_argument("--paths", choices=("straight", "wrapped"), default=None,
+    parser.add_argument("--paths", choices=PATHS, default=None,
                         help="muscle paths: straight pulley -> insertion (the seed paper's) or "
                         "wrapped on the globe where the straight segment would cut it "
                         "(default: the patient model's)")

@@ -72,9 +72,14 @@ def cmd_patient(args) -> str:
 
 def register(sub) -> None:
     """Add describe and patient to pineye's sub-parsers."""
+    from ..model.patient import PULLEYS
+    from ..model.variants import (DEFAULT_GROWTH, DEFAULT_INSERTION_RULE, DEFAULT_MUSCLES,
+                                  DEFAULT_PULLEY_POSITION, DEFAULT_ROTATION_CENTRE, GROWTH_RULES,
+                                  INSERTION_RULES, MUSCLE_RULES, PULLEY_RULES, ROTATION_CENTRES)
+
     p = sub.add_parser("describe", help="summary of a patient's plant at primary gaze")
     p.add_argument("--patient", type=Path)
-    p.add_argument("--pulleys", choices=("active", "fixed"), default="active")
+    p.add_argument("--pulleys", choices=PULLEYS, default="active")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_describe)
 
@@ -85,7 +90,7 @@ def register(sub) -> None:
                    help="measured axial length (mm) instead of a refraction")
     p.add_argument("--semi-axes", type=float, nargs=3, metavar=("AXIAL", "VERTICAL", "HORIZONTAL"),
                    help="measured globe semi-axes, mm")
-    p.add_argument("--insertions", choices=("arc", "scaled"), default="arc",
+    p.add_argument("--insertions", choices=INSERTION_RULES, default=DEFAULT_INSERTION_RULE,
                    help="how insertions move with the sclera (default: arc from the limbus)")
     p.add_argument("--insertion-mm", nargs="+", metavar="MUSCLE=MM",
                    help="measured limbus-to-insertion distances of recti (calipers or OCT), "
@@ -93,16 +98,17 @@ def register(sub) -> None:
     p.add_argument("--pulley-offset", nargs="+", metavar="MUSCLE=DX,DY,DZ",
                    help="pulley offsets measured by MRI, mm (x anterior, y up, z lateral of "
                         "a right eye; mirrored for a left eye), e.g. LR=0,-2,1")
-    p.add_argument("--growth", choices=("centre", "posterior"), default="centre",
+    p.add_argument("--growth", choices=GROWTH_RULES, default=DEFAULT_GROWTH,
                    help="where the globe grows: about its centre (default; exophthalmometry) "
                         "or posterior with the cornea held")
-    p.add_argument("--muscles", choices=("adapted", "reference"), default="adapted",
+    p.add_argument("--muscles", choices=MUSCLE_RULES, default=DEFAULT_MUSCLES,
                    help="adapted (default): serial-sarcomere adaptation keeps the primary-gaze "
                         "l/l_opt; reference: the emmetropic muscles")
-    p.add_argument("--pulley-position", choices=("orbit", "myopic"), default="orbit",
+    p.add_argument("--pulley-position", choices=PULLEY_RULES, default=DEFAULT_PULLEY_POSITION,
                    help="orbit (default) or myopic: LR pulley displaced temporocaudally as in "
                         "myopic strabismus fixus")
-    p.add_argument("--rotation-centre", choices=("geometric", "measured"), default="geometric",
+    p.add_argument("--rotation-centre", choices=ROTATION_CENTRES,
+                   default=DEFAULT_ROTATION_CENTRE,
                    help="geometric (default): the globe turns about its centre; measured: "
                         "about the MRI centre of rotation, 2.2 mm nasal and 0.8 mm posterior "
                         "(Clark & Demer 2018; -0.15 mm/mm of axial length posteriorly)")

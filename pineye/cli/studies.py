@@ -261,15 +261,19 @@ def _table_flag(p):
 
 
 def _eyes_flag(p):
+    from ..surgery.planning import KINDS
+
     p.add_argument("--eyes", nargs="+", metavar="EYE",
                    help="eye models: emmetropic, m3, m6, m9 (the shipped -3/-6/-9 D eyes) or "
                         "patient .urdf files; the first is the reference (default: all four "
                         "shipped eyes)")
-    p.add_argument("--kind", choices=("exo", "eso"), default="exo",
+    p.add_argument("--kind", choices=tuple(KINDS), default="exo",
                    help="exo: LR recession for exotropia (default); eso: MR for esotropia")
 
 
 def register(subparsers) -> None:
+    from ..model.objective import OBJECTIVES
+    from ..studies.calibration import OBJECTIVES as CALIBRATION_OBJECTIVES
     p = subparsers.add_parser("validate", help="planned recessions against clinical intervals")
     _table_flag(p)
     _out_flags(p, "out/validation")
@@ -277,7 +281,7 @@ def register(subparsers) -> None:
                    "emmetropic eye, the one the clinical tables describe)")
     p.add_argument("--tone", type=float, help="planning tone (default: the calibrated value "
                    "if data/calibration.json exists, else 0.10)")
-    p.add_argument("--objective", choices=("activation", "recruitment"), default=None,
+    p.add_argument("--objective", choices=OBJECTIVES, default=None,
                    help="activation objective of the QP (default: activation, the uniform "
                    "tone target; pineye.model.objective)")
     p.set_defaults(func=cmd_validate)
@@ -292,10 +296,10 @@ def register(subparsers) -> None:
     p.add_argument("--report", type=Path, metavar="DIR", help="also write a report "
                    "(scan CSV, before/after CSV, plot) into DIR")
     p.add_argument("--force", action="store_true", help="overwrite existing files")
-    p.add_argument("--objective", choices=("midpoint", "interval"), default="midpoint",
+    p.add_argument("--objective", choices=CALIBRATION_OBJECTIVES, default="midpoint",
                    help="midpoint: mean squared distance to the interval midpoints (default; "
                         "smooth, unique); interval: the mean interval error itself")
-    p.add_argument("--activation-objective", choices=("activation", "recruitment"),
+    p.add_argument("--activation-objective", choices=OBJECTIVES,
                    default=None, help="the activation QP's objective the tone is calibrated "
                    "for (default: activation; pineye.model.objective)")
     p.add_argument("--grid-step", type=float, metavar="T", help="tone grid step before the "

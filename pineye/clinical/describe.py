@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model.patient import MUSCLES, RECTI, PatientModel
+from ..model.patient import MUSCLES, PULLEYS, RECTI, PatientModel
 from ..model.plant import muscle_state, net_torque
 from ..model.rotations import exp_so3
 from ..errors import InputError
@@ -113,7 +113,7 @@ def describe_patient(pm: PatientModel, pulleys: str = "active") -> dict:
     """
     if pm.pulleys != "active":
         raise InputError("describe_patient needs the patient loaded with active pulleys")
-    if pulleys not in ("active", "fixed"):
+    if pulleys not in PULLEYS:
         raise InputError(f"pulleys must be 'active' or 'fixed', got {pulleys!r}")
     p = pm.patient if pulleys == "active" else pm.patient.with_fixed_pulleys()
     s = _state(jnp.eye(3), jnp.zeros(6), p)

@@ -431,12 +431,15 @@ def _check_physical(patient: Patient, where: str) -> None:
         raise PatientFileError(f"{where}: {problem}")
 
 
+PULLEYS = ("active", "fixed")  # pulleys that follow the gaze (Kono, Clark & Demer 2002) or held at primary
+
+
 def load_patient_text(text: str, *, where: str = "patient file", path: Path | None = None,
                       pulleys: str = "active", curves: ForceLengthCurves | None = None,
                       force_law: str = DEFAULT_FORCE_LAW, paths: str = DEFAULT_PATHS
                       ) -> PatientModel:
     """Validate a patient URDF given as text and build its model and pytree."""
-    if pulleys not in ("active", "fixed"):
+    if pulleys not in PULLEYS:
         raise InputError(f"pulleys must be 'active' or 'fixed', got {pulleys!r}")
     spec = parse_patient_xml(text, where)
     offsets = _check_geometry(spec, where)

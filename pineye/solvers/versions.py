@@ -149,6 +149,21 @@ def listing_rotation_array(abduction_rad, elevation_rad, side):
 _jit_listing = jax.jit(listing_rotation_array)
 
 
+def gaze_axis(component: str, side):
+    r"""The head-frame unit axis (3,) about which an eye of ``side`` (+1 right, -1 left) turns
+    toward abduction (``"horizontal"``: :math:`-s\,e_y`, since a +y rotation adducts a right
+    eye) or elevation (``"vertical"``: :math:`+e_z` for either eye); the axes of
+    :func:`listing_rotation_array` at primary gaze. A torque's component along it is the
+    abducting (elevating) torque, N·m, clinical sign."""
+    if component == "horizontal":
+        return jnp.array([0.0, -1.0, 0.0]) * side
+    if component == "vertical":
+        return jnp.array([0.0, 0.0, 1.0])
+    raise InputError(f"gaze axis: component must be 'horizontal' or 'vertical', got {component!r}")
+
+
+
+
 # ----------------------------------------------------------------------------- compiled core
 
 

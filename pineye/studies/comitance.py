@@ -54,12 +54,12 @@ import numpy as np
 
 from ..checks import require_finite
 from ..errors import SolverError
-from ..model.patient import MUSCLES
+from ..model.patient import MUSCLES, PULLEYS
 from ..model.plant import muscle_torques, orbital_torque
 from ..model.rotations import exp_so3
 from ..solvers.equilibrium import equilibrium_deviation, require_stable
-from ..solvers.versions import (DEFAULT_LATERAL_DEG, eye_command, gaze_table, nine_gaze_positions,
-                                version_angles)
+from ..solvers.versions import (DEFAULT_LATERAL_DEG, eye_command, gaze_axis, gaze_table,
+                                nine_gaze_positions, version_angles)
 from ..surgery.cases import eyes_in_version
 from ..surgery.pathology import PATHOLOGIES
 from ..surgery.procedures import PROCEDURES, plan_procedure
@@ -70,15 +70,6 @@ OFFSET_TITLES = {"gaze": "command for gaze + offset (default)",
                  "constant": "constant innervation offset"}
 NM_TO_NMM = 1e3
 MIN_SECANT_STEP_RAD = 1e-5  # below this correction the secant stiffness is not reported
-
-
-def rotation_axis(component: str, side: float):
-    """The head-frame unit axis (3,) of abduction ("horizontal": -side * e_y, since +y torque
-    adducts a right eye) or elevation ("vertical": +e_z, either eye) of an eye of ``side``:
-    the axes of :func:`pineye.solvers.versions.listing_rotation_array` at primary gaze."""
-    if component == "horizontal":
-        return jnp.array([0.0, -1.0, 0.0]) * side
-    return jnp.array([0.0, 0.0, 1.0])
 
 
 def _torque_sources(R, activations, patient, axis):
@@ -246,7 +237,7 @@ def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
                 continue
             rows.append(_mechanism_row(pos, component, a, R0, R1, float(angles0[c]),
                                        float(angles1[c]), pre_eye.eye, post_eye.eye,
-                                       rotation_axis(component, side)))
+                                       gaze_axis(component, side)))
     patient = case.patient_eye.model.patient
     notes = ["the fellow eye fixes each target; deviations are of the patient's eye "
              "(Hering's law, fellow eye = the patient eye's healthy twin)"]
@@ -337,7 +328,7 @@ def add_arguments(p) -> None:
                    help=f"lateral gaze, deg (default {DEFAULT_LATERAL_DEG:g})")
     p.add_argument("--patient", default=None, help="patient URDF (default: the bundled "
                    "emmetropic eye)")
-    p.add_argument("--pulleys", choices=("active", "fixed"), default="active")
+    p.add_argument("--pulleys", choices=PULLEYS, default="active")
     p.add_argument("--pathology", choices=PATHOLOGIES,
                    default="comitant", help="what explains the deviation (default: comitant; "
                    "the two readings differ only for it)")

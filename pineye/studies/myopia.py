@@ -126,6 +126,13 @@ def _local_slopes(pds, recs):
     return out
 
 
+def _residual(pm, recession_mm: float, pd: float, kind: str, tone: float, cap: float) -> float:
+    """Horizontal deviation (PD) left by ``recession_mm`` in the eye the plan of ``pd``
+    explains (the plan's own default pathology), the cap lifted to the dose if it is above."""
+    return planning.simulate(recession_mm, pd, kind, patient=pm, tone=tone,
+                             cap_mm=max(cap, recession_mm)).after.horizontal_pd
+
+
 def run_myopia_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str = "exo",
                      large_angle_pd: float = LARGE_ANGLE_PD, tone=None, force: bool = False,
                      cap_mm=None, table=None) -> MyopiaResult:
@@ -188,21 +195,18 @@ def run_myopia_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str = "e
             large.append(LargeAngleRow(eye.label, eye.refraction_d, large_angle_pd, None, None,
                                        cap, None, None, None, None, None, None, p))
             continue
-        act = planning.healthy_activations(pm, tone=tone)
-        fit, mask = planning.fit_pathology(pm, act.activations, muscle, kind, large_angle_pd)
-        at_cap = planning.simulate_recession(pm, act.activations, mask, fit.force_ratio, cap)
+        at_cap = (p.residual_at_cap.horizontal_pd if p.residual_at_cap is not None
+                  else _residual(pm, cap, large_angle_pd, kind, tone, cap))
         grid_mm = on_grid(p.recession_mm, RECESSION_SEARCH_RANGE_M[1] / MM)
-        grid_residual = planning.simulate_recession(pm, act.activations, mask, fit.force_ratio,
-                                                    grid_mm).horizontal_pd
+        grid_residual = _residual(pm, grid_mm, large_angle_pd, kind, tone, cap)
         emm_dose = emm_residual = None
         if not isinstance(ref_plan, str):
             emm_dose = ref_plan.recession_mm
-            emm_residual = planning.simulate_recession(
-                pm, act.activations, mask, fit.force_ratio, emm_dose).horizontal_pd
+            emm_residual = _residual(pm, emm_dose, large_angle_pd, kind, tone, cap)
         large.append(LargeAngleRow(
             eye=eye.label, refraction_d=eye.refraction_d, pd=large_angle_pd,
             recession_mm=p.recession_mm, rounded_mm=p.rounded_recession_mm, cap_mm=cap,
-            exceeds_cap=p.exceeds_cap, residual_at_cap_pd=at_cap.horizontal_pd,
+            exceeds_cap=p.exceeds_cap, residual_at_cap_pd=at_cap,
             uncapped_rounded_mm=grid_mm, residual_uncapped_rounded_pd=grid_residual,
             emmetropic_dose_mm=emm_dose, residual_with_emmetropic_dose_pd=emm_residual,
             status="ok"))

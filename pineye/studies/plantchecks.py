@@ -26,7 +26,7 @@ import numpy as np
 
 from ..model.plant import muscle_state, net_torque
 from ..solvers.activation import activations_holding_gaze
-from ..solvers.versions import listing_rotation
+from ..solvers.versions import gaze_axis, listing_rotation
 from . import add_model_arguments
 
 G = 9.80665e-3  # N per gram-force
@@ -44,8 +44,8 @@ def _radius(patient) -> float:
 def horizontal_torque_nm(patient, abduction_deg: float, activations) -> float:
     """Abducting component of the net torque (N·m) at a Listing gaze of that abduction."""
     R = jnp.asarray(listing_rotation(math.radians(abduction_deg), 0.0, float(patient.side)))
-    tau = np.asarray(_torque(R, jnp.asarray(activations), patient))
-    return float(patient.side) * -float(tau[1])  # +y torque adducts a right eye
+    tau = _torque(R, jnp.asarray(activations), patient)
+    return float(tau @ gaze_axis("horizontal", float(patient.side)))
 
 
 def passive_stiffness_g_per_deg(patient, activations, step_deg: float = 2.0) -> float:

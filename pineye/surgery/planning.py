@@ -28,7 +28,7 @@ from .pathology import (DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE, check_pathology,
 from ..model.forcelaw import check_force_law, force_law_name, with_force_law
 from ..model.objective import check_objective, objective_name, with_objective
 from ..model.paths import check_paths, paths_name, with_paths
-from ..model.patient import MUSCLES, PatientModel, load_patient
+from ..model.patient import MUSCLES, PULLEYS, PatientModel, load_patient
 from .kernels import (jit_fit_force_ratio, jit_fit_recession, jit_recession_chord, jit_simulate_recessions,
                       jit_with_force_ratio)
 from .operations import GRID_MM, on_grid, recession_cap_mm
@@ -236,12 +236,12 @@ def resolve_patient(patient=None, pulleys: str = "active", force_law: str | None
 
 def _resolve_patient(patient=None, pulleys: str = "active") -> PatientModel:
     if isinstance(patient, PatientModel):
-        choice(pulleys, "pulleys", ("active", "fixed"))
+        choice(pulleys, "pulleys", PULLEYS)
         if pulleys == "fixed" and patient.pulleys != "fixed":
             return dataclasses.replace(patient, patient=patient.patient.with_fixed_pulleys(),
                                        pulleys="fixed")
         return patient
-    choice(pulleys, "pulleys", ("active", "fixed"))
+    choice(pulleys, "pulleys", PULLEYS)
     from ..model.patient import DEFAULT_PATIENT_FILE
 
     path = user_path(patient, "patient") if patient is not None else DEFAULT_PATIENT_FILE

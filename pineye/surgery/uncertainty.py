@@ -85,12 +85,12 @@ from . import batch
 from .operations import GRID_MM, MAX_RESECTION_MM, on_grid, recession_cap_mm
 from .cases import patient_label
 from .kernels import jit_fit_recession, resected
+from .procedures import PROCEDURES
 from .pathology import (DEFAULT_PATHOLOGY, check_pathology, horizontal_deviation,
                         pathological_muscle, ratio_range_for, with_force_ratio)
 from ..model.insertions import recession_path, with_insertion
 from .recession import RECESSION_SEARCH_RANGE_M, fit_recession, read_recession_fit, recessed
 
-PROCEDURES = ("unilateral", "bilateral", "recess-resect")
 DEFAULT_DRAWS = 1000
 DEFAULT_SEED = 0
 DEFAULT_WINDOW_MM = 2.5
