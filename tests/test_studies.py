@@ -187,6 +187,29 @@ def test_calibration_is_reproducible_and_fits_only_the_tone(tmp_path):
         calibration.run_calibration(calibration_file=tmp_path / "calibration_0.json")
 
 
+def test_the_shipped_calibration_is_the_current_codes_optimum():
+    """The shipped tone is what ``pineye calibrate`` finds on this code: the file's recorded
+    doses are the planner's at that tone, and a step of 0.002 either way does not lower the
+    objective. When a model change moves r*, this fails until the tone is recalibrated (and
+    the README's figures rerun)."""
+    from importlib import resources
+
+    record = json.loads(resources.files("pineye.data").joinpath("calibration.json")
+                        .read_text(encoding="utf-8"))
+    tone = record["tone"]
+    assert planning.default_tone() == tone
+    pm = planning.resolve_patient(None)
+    ivs = calibration.calibration_intervals(clinical.load_clinical_table(None))
+    here = calibration.evaluate_tone(tone, ivs, pm)
+    recorded = record["after"]["recessions_mm"]
+    for iv, r in zip(ivs, here.recessions_mm):
+        assert r == pytest.approx(recorded[f"{iv.pd:g}"], abs=1e-4), iv.pd
+    assert here.midpoint_objective_mm2 == pytest.approx(record["objective_after"], abs=1e-6)
+    for step in (-0.002, 0.002):
+        assert calibration.evaluate_tone(tone + step, ivs, pm).midpoint_objective_mm2 >= \
+            here.midpoint_objective_mm2
+
+
 def test_calibration_that_does_not_improve_is_not_written(tmp_path):
     # intervals wide enough that the uncalibrated model is already inside everywhere
     body = "".join(f"unilateral recession,LR,exo,{pd},,1.0,15.0,wide,per muscle,published,"
