@@ -83,11 +83,6 @@ def sphere_path(pulley, insertion) -> WrappedPath:
     return WrappedPath(length, arc, x, arm, wrapped)
 
 
-def arc_of_contact(pulley, insertion) -> jax.Array:
-    """The arc (m) over which the muscle lies on the sclera (0 if it leaves at the insertion)."""
-    return sphere_path(pulley, insertion).arc_of_contact
-
-
 def section_path(pulley, insertion, centre, semi_axes) -> WrappedPath:
     """The wrapped path on the ellipsoid ``semi_axes`` (m) centred at ``centre`` and scaled
     through the insertion, in the plane of centre, pulley and insertion (module docstring).
