@@ -234,3 +234,16 @@ def test_cli_fits_the_field_and_names_the_kind(tmp_path, capsys):
     assert d["innervation_offset_deg"] == pytest.approx(
         d["measurement_fit"]["parameters"]["horizontal_offset_deg"])
     assert d["recession_mm"] == pytest.approx(d["measurement_fit"]["recession_mm"])
+
+
+def test_the_shipped_example_tables_read():
+    """The README's two measured-field examples are files in examples/: a nine-position
+    basic exotropia and a three-position LR paresis (esotropia growing in abduction)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "examples"
+    nine = M.read_measurements(root / "basic_exotropia_nine.csv")
+    assert len(nine.rows) == 9 and all(21 <= r.horizontal_pd <= 27 for r in nine.rows)
+    paresis = {r.position: r.horizontal_pd
+               for r in M.read_measurements(root / "lr_paresis.csv").rows}
+    assert paresis == {"primary": -20.0, "right": -35.0, "left": -10.0}
