@@ -6,7 +6,7 @@ import pineye.model  # noqa: F401  (switches JAX to float64 before any array exi
 import jax
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
@@ -115,6 +115,8 @@ def test_arc_length_on_ellipsoid_matches_dense_polyline():
 
 @settings(deadline=None, max_examples=40)
 @given(semi=semi_axes, u=unit_vectors, t=unit_vectors, arc_mm=st.floats(-15.0, 15.0))
+@example(semi=np.array([0.01235886, 0.0145, 0.01]), u=np.array([0.70211823, 0.71206039, 0.0]),
+         t=np.array([0.0, 0.0, 1.0]), arc_mm=0.0)  # found by hypothesis: chord 1e-18 m at zero
 def test_recession_on_ellipsoid_moves_by_the_requested_arc(semi, u, t, arc_mm):
     assume(non_parallel(u, t))
     p = np.asarray(project(semi, u))
@@ -131,9 +133,12 @@ def test_recession_on_ellipsoid_moves_by_the_requested_arc(semi, u, t, arc_mm):
     # moving toward `toward` for a positive arc
     if s > 1e-6:
         assert in_plane_angle(uu, vv, q) > 0
-    # chord: what the caliper reads, never longer than the arc
+    # chord: what the caliper reads, never longer than the arc. |q - p| of two ~12 mm
+    # vectors cannot resolve below a few ulps of |p| (~1e-17 m): a recession of 1e-18 m gave
+    # chord 1.01e-18 against q - p = 0
     c = float(chord(semi, p, t, s))
-    assert c == pytest.approx(np.linalg.norm(q - p), rel=1e-12, abs=1e-18)
+    assert c == pytest.approx(np.linalg.norm(q - p), rel=1e-12,
+                              abs=8 * np.finfo(float).eps * np.linalg.norm(p))
     assert c <= abs(s) * (1 + 1e-12) + 1e-16  # round-off of a zero recession
 
 
