@@ -162,8 +162,6 @@ def gaze_axis(component: str, side):
     raise InputError(f"gaze axis: component must be 'horizontal' or 'vertical', got {component!r}")
 
 
-
-
 # ----------------------------------------------------------------------------- compiled core
 
 
