@@ -218,7 +218,7 @@ def test_cli_entry_points(tmp_path):
     text = study.main(args)
     assert "daqp" in text and "collins1975_out_of_field" in text and "wrote:" in text
     assert (tmp_path / study.map_file_name(1e-3, 0.0)).is_file()
-    with pytest.raises(FileExistsError):
+    with pytest.raises(FileExistsError, match="already exists"):
         study.main(args)
     args = parser.parse_args(flags + ["--force"])
     assert "wrote:" in study.main(args)

@@ -111,7 +111,7 @@ def test_assumptions_study_small(tmp_path):
     assert (tmp_path / "assumptions.png").stat().st_size > 0
     with pytest.raises(InputError, match="wrapping"):
         assumptions.run_assumptions_study(None, wrapping="curved")
-    with pytest.raises(FileExistsError):
+    with pytest.raises(FileExistsError, match="already exists"):
         assumptions.run_assumptions_study(tmp_path, pds=(10.0,), refractions=(-3.0,),
                                           choices=("former default",))
 

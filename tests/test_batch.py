@@ -143,5 +143,5 @@ def test_baseline_reaches_the_gradient_plan(pm):
 
 
 def test_baseline_rejects_bad_input():
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="deviation must be a positive number"):
         baseline.baseline_plan(-5.0, "exo")

@@ -102,5 +102,5 @@ def test_non_convergence_is_reported(patient):
     eq = _eq(jnp.ones(6).at[1].set(0.0), p)
     if bool(eq.converged) and bool(eq.stable):
         pytest.fail(f"expected no stable equilibrium, got {np.degrees(fick_from_rotation(eq.rotation))}")
-    with pytest.raises(PineyeError):
+    with pytest.raises(PineyeError, match="equilibrium is unstable"):
         require_stable(eq)

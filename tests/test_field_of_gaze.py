@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from pineye.errors import InputError
 from pineye.clinical.ninegaze import nine_gaze
 from pineye.model.forcelaw import with_force_law
 from pineye.model.plant import activation_torque_map, muscle_state, net_torque
@@ -91,7 +92,7 @@ def test_plan_names_its_pathology_and_law():
     assert d["innervation_offset_deg"] == pytest.approx(math.degrees(math.atan(0.2)), abs=1e-3)
     assert d["innervation_offset_deg"] != math.degrees(math.atan(0.2))
     assert d["force_ratio"] == 1.0
-    with pytest.raises(Exception):
+    with pytest.raises(InputError, match="pathology must be one of"):
         plan(20, "exo", pathology="innervational")
 
 

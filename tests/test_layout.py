@@ -1,87 +1,116 @@
 """The architecture, checked: data flow one way (patient file -> model -> solvers -> surgery ->
-clinical/studies -> cli -> web), no two modules import each other, no private name is
-imported across modules, and the perturbation rules are one implementation (exo and eso)."""
+clinical -> studies -> cli -> web), no two sibling layers of one rank import each other, no
+import cycle of any length, no private name is imported across modules, every module has a
+layer, every ``pytest.raises`` names its message, and the perturbation rules are one
+implementation (exo and eso).
+
+The rules live in ``layout_rules.py``; the tests below run them on the package and on mutated
+copies of it (each mutation one way a rule could be broken), so a blind spot in the checker
+fails here too."""
 
 import ast
+import shutil
+import sys
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import layout_rules  # noqa: E402
+
 PACKAGE = Path(__file__).resolve().parent.parent / "pineye"
-# A module may import from its own layer or below (rank <=); interop sits on the model.
-RANK = {"errors": 0, "units": 0, "version": 0, "datafiles": 0, "checks": 1, "model": 2,
-        "interop": 3, "solvers": 3, "surgery": 4, "clinical": 5, "studies": 5, "cli": 7,
-        "web": 8}
+TESTS = Path(__file__).resolve().parent
 
 
-def _imports():
-    """{module: {(imported module, name)}} for every ``from pineye... import`` in the package."""
-    out = {}
-    for path in PACKAGE.rglob("*.py"):
-        rel = path.relative_to(PACKAGE.parent).with_suffix("")
-        parts = list(rel.parts)
-        package = parts[:-1] if parts[-1] != "__init__" else parts[:-1]
-        me = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-        for node in ast.walk(ast.parse(path.read_text())):
-            if not isinstance(node, ast.ImportFrom):
-                continue
-            if node.level:
-                base = package[:len(package) - node.level + 1]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
-            if target.startswith("pineye"):
-                out.setdefault(me, set()).update((target, a.name) for a in node.names)
+def test_the_package_keeps_every_layout_rule():
+    found = layout_rules.problems(PACKAGE)
+    assert not found, "\n".join(found)
+
+
+# (file to edit, line appended, a phrase the checker must report)
+MUTATIONS = {
+    "plain import of a higher layer": (
+        "model/globe.py", "import pineye.surgery.planning",
+        "pineye.model.globe imports pineye.surgery.planning (a layer above)"),
+    "the public face imported from inside": (
+        "surgery/recession.py", "from pineye import plan",
+        "pineye.surgery.recession imports pineye (a layer above)"),
+    "relative import of a package above": (
+        "model/muscle.py", "from .. import surgery",
+        "pineye.model.muscle imports pineye.surgery (a layer above)"),
+    "an import inside a function": (
+        "solvers/equilibrium.py", "def _later():\n    from ..clinical import hess\n",
+        "pineye.solvers.equilibrium imports pineye.clinical.hess (a layer above)"),
+    "import_module with a string": (
+        "clinical/hess.py",
+        "import importlib\nimportlib.import_module('pineye.studies.myopia')",
+        "pineye.clinical.hess imports pineye.studies.myopia (a layer above)"),
+    "import_module with an f-string": (
+        "surgery/cases.py",
+        "from importlib import import_module\nname = 'x'\nimport_module(f'pineye.cli.{name}')",
+        "pineye.surgery.cases imports pineye.cli (a layer above)"),
+    "a module in no layer": (
+        "newthing.py", "X = 1", "pineye.newthing is in no ranked layer"),
+    "a sibling layer of the same rank": (
+        "interop/conventions.py", "from ..solvers import equilibrium",
+        "pineye.interop.conventions imports pineye.solvers.equilibrium (a sibling layer"),
+    "two modules import each other": (
+        "model/globe.py", "from . import insertions",
+        "import cycle: pineye.model.globe -> pineye.model.insertions -> pineye.model.globe"),
+    "a private name imported": (
+        "model/muscle.py", "from .globe import _GL_X",
+        "pineye.model.muscle imports the private pineye.model.globe._GL_X"),
+    "a private name reached through a module": (
+        "model/muscle.py", "from . import globe\nY = globe._GL_W",
+        "pineye.model.muscle reaches the private globe._GL_W"),
+}
+
+
+def _mutated_copy(tmp_path: Path, file: str, line: str) -> Path:
+    root = tmp_path / "pineye"
+    shutil.copytree(PACKAGE, root, ignore=shutil.ignore_patterns("__pycache__", "data"))
+    target = root / file
+    target.write_text((target.read_text() if target.exists() else "") + "\n" + line + "\n")
+    return root
+
+
+@pytest.mark.parametrize("name", sorted(MUTATIONS))
+def test_the_layout_checker_catches_a_mutated_copy(name, tmp_path):
+    file, line, expected = MUTATIONS[name]
+    found = layout_rules.problems(_mutated_copy(tmp_path, file, line))
+    assert any(expected in p for p in found), (expected, found)
+
+
+def test_the_layout_checker_catches_a_cycle_of_three(tmp_path):
+    root = _mutated_copy(tmp_path, "model/a3.py", "from . import b3")
+    (root / "model" / "b3.py").write_text("from . import c3\n")
+    (root / "model" / "c3.py").write_text("from . import a3\n")
+    found = [p for p in layout_rules.problems(root) if p.startswith("import cycle")]
+    assert found == ["import cycle: pineye.model.a3 -> pineye.model.b3 -> pineye.model.c3 "
+                     "-> pineye.model.a3"], found
+
+
+def _raises_without_match(path: Path) -> list[str]:
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                and node.func.attr == "raises" and getattr(node.func.value, "id", "") == "pytest"
+                and not any(k.arg == "match" for k in node.keywords)):
+            out.append(f"{path.name}:{node.lineno}")
     return out
 
 
-def _layer(module: str) -> str:
-    parts = module.split(".")
-    return parts[1] if len(parts) > 1 else ""
+def test_every_pytest_raises_names_the_message_it_expects():
+    missing = [where for p in sorted(TESTS.glob("test_*.py")) for where in _raises_without_match(p)]
+    assert not missing, "pytest.raises without match=: " + ", ".join(missing)
 
 
-def test_no_import_runs_back_up_and_no_private_names_cross():
-    problems = []
-    imports = _imports()
-    for me, targets in imports.items():
-        for target, name in targets:
-            mine, theirs = RANK.get(_layer(me)), RANK.get(_layer(target))
-            if mine is not None and theirs is not None and theirs > mine:
-                problems.append(f"{me} imports {target} (a layer above)")
-            if name.startswith("_") and not name.startswith("__") and target != me:
-                problems.append(f"{me} imports the private {target}.{name}")
-    assert not problems, "\n".join(sorted(problems))
-
-
-def test_no_private_name_is_reached_through_another_module():
-    """``other._name`` on a pineye module bound by an import is as private as importing it."""
-    problems = []
-    for path in PACKAGE.rglob("*.py"):
-        tree = ast.parse(path.read_text())
-        modules = set()
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("pineye")):
-                modules.update(a.asname or a.name for a in node.names)
-            if isinstance(node, ast.Import):
-                modules.update((a.asname or a.name).split(".")[0] for a in node.names
-                               if a.name.startswith("pineye"))
-        for node in ast.walk(tree):
-            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
-                    and node.value.id in modules and node.attr.startswith("_")
-                    and not node.attr.startswith("__")):
-                problems.append(f"{path.relative_to(PACKAGE)}: {node.value.id}.{node.attr}")
-    assert not problems, "\n".join(sorted(problems))
-
-
-def test_no_two_modules_import_each_other():
-    imports = {m: {t if t != "pineye" else t for t, _ in ts} for m, ts in _imports().items()}
-    modules = {m: {f"{t}.{n}" if f"{t}.{n}" in imports else t for t, n in ts}
-               for m, ts in _imports().items()}
-    mutual = sorted({tuple(sorted((a, b))) for a, bs in modules.items() for b in bs
-                     if b != a and a in modules.get(b, ())})
-    assert not mutual, mutual
+def test_the_raises_check_catches_a_bare_raises(tmp_path):
+    bad = tmp_path / "test_x.py"
+    bad.write_text("import pytest\ndef test_x():\n    with pytest.raises(ValueError):\n        int('a')\n")
+    assert _raises_without_match(bad) == ["test_x.py:3"]
 
 
 @pytest.mark.parametrize("kind,operated,antagonist", [("exo", "LR", "MR"), ("eso", "MR", "LR")])

@@ -37,7 +37,7 @@ def test_upat_v4_imports_with_active_pulleys(tmp_path):
     import_osim(UPAT, out, active_pulleys=True)
     spec = load_patient(out).spec
     assert {m.name: (m.pulley_follows, m.pulley_gain) for m in spec.muscles}["IO"] == ("IR", 0.5)
-    with pytest.raises(FileExistsError):
+    with pytest.raises(FileExistsError, match="already exists"):
         import_osim(UPAT, out)
 
 

@@ -112,7 +112,7 @@ def test_unreadable_file(tmp_path):
         load_patient(tmp_path / "nope.urdf")
     binary = tmp_path / "bin.urdf"
     binary.write_bytes(b"\xff\xfe\x00garbage")
-    with pytest.raises(PatientFileError):
+    with pytest.raises(PatientFileError, match="is not UTF-8 text"):
         load_patient(binary)
 
 

@@ -101,9 +101,9 @@ def test_interval_error_is_zero_inside_and_the_distance_outside():
     assert interval_error(6.0, 6.0, 6.0) == 0.0
     np.testing.assert_allclose(interval_error([7.0, 8.0, 10.0], [7.5, 7.5, 8.0], 9.5),
                                [0.5, 0.0, 0.5])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="needs finite recessions and bounds"):
         interval_error(math.nan, 7.5, 9.5)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="lower bound is above its upper bound"):
         interval_error(8.0, 9.5, 7.5)
 
 
@@ -262,7 +262,7 @@ def test_myopia_study_on_a_small_grid(tmp_path):
     assert m9.residual_uncapped_rounded_pd == pytest.approx(sim.after.horizontal_pd, abs=1e-9)
     written = read_rows(tmp_path / "myopia_recessions.csv")
     assert len(written) == 4 and all(r["status"] == "ok" for r in written)
-    with pytest.raises(FileExistsError):
+    with pytest.raises(FileExistsError, match="already exists"):
         myopia.run_myopia_study(tmp_path, pds=(15,), eyes=["emmetropic"], tone=TONE)
 
 

@@ -166,11 +166,15 @@ def test_two_muscle_nominal_rows_are_the_plans():
     assert "resection" in uncertainty.format_uncertainty(rr)
 
 
-@pytest.mark.parametrize("kw", [dict(draws=0), dict(draws=2.5), dict(seed=-1),
-                                dict(window_mm=-1.0), dict(deviation_pd=-3.0)])
-def test_bad_input_is_named(kw):
+@pytest.mark.parametrize("kw,expected", [
+    (dict(draws=0), "draws must be an integer between 1 and"),
+    (dict(draws=2.5), "draws must be an integer between 1 and"),
+    (dict(seed=-1), "seed must be a non-negative integer"),
+    (dict(window_mm=-1.0), "dose window must be a non-negative number of mm"),
+    (dict(deviation_pd=-3.0), "deviation must be a positive number")])
+def test_bad_input_is_named(kw, expected):
     args = {"deviation_pd": 25.0, "draws": DRAWS, **kw}
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=expected):
         uncertainty.dose_uncertainty(args.pop("deviation_pd"), "exo", **args)
 
 

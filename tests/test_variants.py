@@ -339,7 +339,7 @@ def test_a_globe_that_reaches_a_pulley_is_refused(rule, tmp_path):
         generate_patient(semi_axes_mm=(12.0, 14.5, 12.0), insertions=rule)
     spec = generate_patient(-9.0, insertions=rule)
     big = dataclasses.replace(spec, semi_axes_m=(0.0145, 0.0145, 0.0145))
-    with pytest.raises(PatientFileError):
+    with pytest.raises(PatientFileError, match="insertions must lie within 1.5 mm"):
         write_patient_file(big, tmp_path / "big.urdf")
     assert not (tmp_path / "big.urdf").exists()
 

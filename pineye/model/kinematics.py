@@ -4,8 +4,18 @@ An :class:`EyeConfiguration` (after pink's ``Configuration``) binds a model to o
 rotation and computes, once, the forward kinematics of every frame and the joint Jacobians.
 For a point force f (head frame, N) at an insertion frame with linear Jacobian
 :math:`J_{lin}` (LOCAL_WORLD_ALIGNED), :math:`J_{lin}^T f` is the moment (N·m) about the
-globe centre expressed in the globe frame, :math:`R^T (R I \times f)`. The JAX core is tested
-against these numbers (tests/test_plant.py).
+globe centre expressed in the globe frame, :math:`R^T (R I \times f)`.
+
+**Why JAX computes the plant and Pinocchio checks it.** Every solver of the package (the
+equilibrium on SO(3), the activation QP, the pathology and recession fits) needs the net
+torque and its derivatives many times per plan, under ``jit`` and ``vmap`` and through
+implicit differentiation. Pinocchio's kinematics run in C++ outside JAX's trace: calling them
+on the hot path would break compilation and batching and would give no gradients with respect
+to the patient's parameters (insertions, pulleys, globe shape). The insertions' positions and
+moment arms are therefore computed in closed form in JAX (:mod:`pineye.model.plant`), and this
+module is the reference they are held to: the URDF eye loaded with a spherical joint, frames
+found by name, Jacobians from Pinocchio, compared with the JAX core to round-off in CI
+(``tests/test_plant.py``, ``tests/test_properties.py``: the bundled eye and its mirror).
 """
 
 from __future__ import annotations
