@@ -33,7 +33,7 @@ from pathlib import Path
 # face, which nothing inside may import), "__main__" the ``python -m pineye`` entry.
 RANK = {
     "errors": 0, "version": 0, "data": 0,
-    "units": 1, "checks": 1, "datafiles": 1,
+    "units": 1, "checks": 1, "datafiles": 1, "inputs": 1,
     "outputs": 2,
     "model": 3,
     "solvers": 4, "interop": 4,
