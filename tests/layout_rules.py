@@ -33,17 +33,18 @@ from pathlib import Path
 # face, which nothing inside may import), "__main__" the ``python -m pineye`` entry.
 RANK = {
     "errors": 0, "version": 0, "data": 0,
-    "units": 1, "checks": 1, "datafiles": 1, "inputs": 1,
-    "outputs": 2,
-    "model": 3,
-    "solvers": 4, "interop": 4,
-    "surgery": 5,
-    "clinical": 6,
-    "studies": 7,
-    "cli": 8,
-    "web": 9,
-    "pineye": 10,
-    "__main__": 11,
+    "units": 1, "inputs": 1,
+    "checks": 2, "datafiles": 2,
+    "outputs": 3,
+    "model": 4,
+    "solvers": 5, "interop": 5,
+    "surgery": 6,
+    "clinical": 7,
+    "studies": 8,
+    "cli": 9,
+    "web": 10,
+    "pineye": 11,
+    "__main__": 12,
 }
 
 
