@@ -2,8 +2,9 @@
 against a server this test starts: fill the form, submit, read the dose and the nine-gaze
 table from the page, check that the charts load, and save a screenshot of the plan page.
 
-The browser is required: a missing Chromium or Playwright FAILS this test (CI installs the
-browser in .ci/run); it never skips."""
+The browser is a system package that pip cannot install: on a machine without Chromium these
+tests are skipped, with the reason. Where PINEYE_REQUIRE_BROWSER=1 (.ci/run sets it, after
+installing Chromium) a missing Chromium or Playwright FAILS them instead."""
 
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ import pytest
 from pineye.surgery import planning
 from pineye.clinical.ninegaze import nine_gaze
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+# PINEYE_CHROMIUM names another browser binary (or a missing one, to see the skip).
+CHROMIUM = (os.environ.get("PINEYE_CHROMIUM") or shutil.which("chromium")
+            or "/usr/bin/chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync"]
@@ -27,6 +30,28 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
 # must not rewrite a tracked file.
 README_SCREENSHOT = (Path(__file__).resolve().parent.parent / "notebooks" / "figures"
                      / "serve_plan.png")
+REQUIRE_BROWSER = os.environ.get("PINEYE_REQUIRE_BROWSER") == "1"
+
+
+def _missing_browser() -> str | None:
+    """Why the browser cannot run here, or None."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError as exc:
+        return f"playwright is not installed ({exc}); pip install -e '.[test]'"
+    if not Path(CHROMIUM).exists():
+        return f"no Chromium at {CHROMIUM}: apt-get install chromium (.ci/run does)"
+    return None
+
+
+@pytest.fixture(scope="module")
+def browser_available():
+    """Skip (or, with PINEYE_REQUIRE_BROWSER=1, fail) before the server compiles anything."""
+    reason = _missing_browser()
+    if reason is not None:
+        if REQUIRE_BROWSER:
+            pytest.fail(f"{reason} (PINEYE_REQUIRE_BROWSER=1: the browser is required here)")
+        pytest.skip(f"{reason}; set PINEYE_REQUIRE_BROWSER=1 to make this a failure")
 
 
 def _free_port() -> int:
@@ -36,7 +61,7 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def server():
+def server(browser_available):
     import uvicorn
 
     from pineye.web.app import create_app
@@ -59,13 +84,9 @@ def server():
 
 
 @pytest.fixture(scope="module")
-def page(tmp_path_factory):
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError as exc:  # pragma: no cover - a test dependency
-        pytest.fail(f"playwright is not installed ({exc}); pip install -e '.[test]'")
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"no Chromium at {CHROMIUM}: apt-get install chromium (.ci/run does)")
+def page(browser_available, tmp_path_factory):
+    from playwright.sync_api import sync_playwright
+
     profile = tmp_path_factory.mktemp("chromium-profile")
     with sync_playwright() as pw:
         context = pw.chromium.launch_persistent_context(
