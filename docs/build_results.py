@@ -205,6 +205,13 @@ PIECES = [
           [P("bench", "--json", "--out", "{out}/bench.json", show=False)], guide="getting-started.md"),
 ]
 BY_NAME = {p.name: p for p in PIECES}
+GUIDE_TITLES = {"guides/plan.md": "Plan a deviation", "validation.md": "Validation and limitations",
+                "guides/myopic-eye.md": "A myopic eye", "guides/studies.md": "Studies",
+                "guides/uncertainty.md": "Dose under uncertainty",
+                "guides/measured.md": "Plan from a nine-position measurement",
+                "guides/procedures.md": "Two-muscle plans", "guides/calibration.md": "Calibration",
+                "guides/opensim.md": "OpenSim export and import",
+                "getting-started.md": "Getting started"}
 
 
 # --------------------------------------------------------------------------- rendering
@@ -329,7 +336,8 @@ def run_piece(piece: Piece) -> float:
             old.unlink()
         lines = [f"# {piece.title}", "", f"*{stamp()}*", "", piece.intro, ""]
         if piece.guide:
-            lines += [f"How to use it: [{piece.guide}](../{piece.guide}).", ""]
+            lines += [f"Explained in [{GUIDE_TITLES.get(piece.guide, piece.guide)}]"
+                      f"(../{piece.guide}).", ""]
         if piece.summary is not None:
             summary = piece.summary(out)
             (outputs / f"{piece.name}-summary.md").write_text(summary)
@@ -372,6 +380,18 @@ def run_piece(piece: Piece) -> float:
     return time.perf_counter() - t0
 
 
+PLACEHOLDER = "*Not generated yet: `python docs/build_results.py --only {name}` writes this page.*"
+
+
+def write_placeholders() -> None:
+    """A page for every piece that has none from a run yet (the site's nav lists them all)."""
+    for p in PIECES:
+        page = RESULTS / f"{p.name}.md"
+        if page.is_file() and "*Generated " in page.read_text():
+            continue
+        page.write_text(f"# {p.title}\n\n{PLACEHOLDER.format(name=p.name)}\n\n{p.intro}\n")
+
+
 def write_index() -> None:
     lines = ["# Results", "",
              "Every page in this section is written by `python docs/build_results.py`, which "
@@ -399,6 +419,7 @@ def main(argv=None) -> int:
     names = args.only or list(BY_NAME)
     RESULTS.mkdir(parents=True, exist_ok=True)
     write_index()
+    write_placeholders()
     t0 = time.perf_counter()
     for name in names:
         took = run_piece(BY_NAME[name])

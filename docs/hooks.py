@@ -112,9 +112,11 @@ def api_names() -> list[tuple[str, str]]:
         obj = getattr(pineye, name)
         module = getattr(obj, "__module__", None)
         if not isinstance(obj, type) and not callable(obj):
-            # a constant: find the pineye module whose namespace defines it
-            module = next(m for m, mod in sorted(_pineye_modules().items())
-                          if mod.__dict__.get(name) is obj and m != "pineye")
+            # a constant has no __module__: pineye's table of lazy names says where it is
+            # defined; failing that, the shortest-named pineye module that holds it
+            module = getattr(pineye, "_LAZY", {}).get(name) or min(
+                (m for m, mod in _pineye_modules().items()
+                 if mod.__dict__.get(name) is obj and m != "pineye"), key=len)
         out.append((name, module))
     return out
 
