@@ -193,7 +193,8 @@ PIECES = [
           "patient; then OpenSim 4 as an independent oracle of the plant and of a replayed "
           "plan.",
           [P("export", "--osim", "{out}/emmetropic.osim"),
-           P("import", "--osim", "{root}/pineye/data/upat_v4/UPAT_Eye_Model_Passive_Pulleys_v4.osim",
+           P("import", "--osim",
+             "{root}/pineye/data/upat_v4/UPAT_Eye_Model_Passive_Pulleys_v4.osim",
              "--out", "{out}/upat.urdf"),
            P("describe", "--patient", "{out}/upat.urdf"),
            Step(["{python}", "{root}/benchmarks/opensim_oracle.py"])],
@@ -202,7 +203,8 @@ PIECES = [
           "`pineye bench`: cold start, warm plans, a 1,000-patient batch, the uncertainty of "
           "one plan, the sensitivity study and the gradient-free baseline. Timings move "
           "with the machine and its load; every run prints its own.",
-          [P("bench", "--json", "--cold-repeats", "1", "--out", "{out}/bench.json", show=False)], guide="getting-started.md"),
+          [P("bench", "--json", "--cold-repeats", "1", "--out", "{out}/bench.json",
+             show=False)], guide="getting-started.md"),
 ]
 BY_NAME = {p.name: p for p in PIECES}
 GUIDE_TITLES = {"guides/plan.md": "Plan a deviation", "validation.md": "Validation and limitations",
