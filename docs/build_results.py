@@ -98,10 +98,14 @@ def validation_summary(out: Path) -> str:
     for r in rows:
         if r.get("scored", "").lower() not in ("yes", "true", "1"):
             continue
-        case = f"{r['procedure']} {r['muscle']} ({r['kind']})"
-        lines.append(f"| {case} | {r['pd_clinical']} | [{r['min_mm']}, {r['max_mm']}] | "
-                     f"{float(r['predicted_mm']):.2f} | {float(r['error_mm']):.2f} | "
-                     f"{r['inside']} | `pineye validate` |")
+        try:
+            case = f"{r['procedure']} {r['muscle']} ({r['kind']})"
+            lines.append(f"| {case} | {r['pd_clinical']} | [{r['min_mm']}, {r['max_mm']}] | "
+                         f"{float(r['predicted_mm']):.2f} | {float(r['error_mm']):.2f} | "
+                         f"{r['inside']} | `pineye validate` |")
+        except (KeyError, ValueError) as exc:
+            raise SystemExit(f"validation.csv changed its columns ({exc!r}): update "
+                             "validation_summary in docs/build_results.py") from exc
     if len(lines) == 2:
         raise SystemExit("validation.csv has no scored rows: its columns changed?")
     return "\n".join(lines) + "\n"
