@@ -15,8 +15,6 @@ import argparse
 import os
 from contextlib import contextmanager
 
-from mkdocs.structure.files import File
-
 CLI_MARKER = "GENERATED-CLI"
 API_MARKER = "GENERATED-API"
 HELP_WIDTH = "100"  # argparse wraps --help at $COLUMNS: a fixed width keeps pages stable
@@ -238,6 +236,8 @@ def on_config(config):
 
 
 def on_files(files, config):
+    from mkdocs.structure.files import File  # here: tests import this module without mkdocs
+
     for name, aliases, help_, parser in commands():
         files.append(File.generated(config, f"reference/cli/{name}.md",
                                     content=cli_page(name, aliases, help_, parser)))

@@ -149,8 +149,20 @@ def test_readme_is_short_and_ci_runs_its_test_command():
 
 
 def test_no_issue_numbers_in_user_facing_text():
+    """Neither the hand-written pages nor the generated ones (the CLI's help, the data files
+    the parameters page renders) speak of the project's issue numbers."""
     pattern = re.compile(r"\bissues? #?\d+\b", re.I)
-    files = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
-    for path in files:
-        found = pattern.findall(path.read_text())
-        assert not found, f"{path.relative_to(ROOT)}: {found}"
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        import hooks
+    finally:
+        sys.path.pop(0)
+    texts = {str(p.relative_to(ROOT)): p.read_text()
+             for p in [ROOT / "README.md", ROOT / "CHANGELOG.md",
+                       *sorted((ROOT / "docs").rglob("*.md"))]}
+    texts["parameters page (pineye/data)"] = hooks.parameters_page()
+    for name, aliases, help_, parser in hooks.commands():
+        texts[f"pineye {name} --help"] = hooks.cli_page(name, aliases, help_, parser)
+    for where, text in texts.items():
+        found = pattern.findall(text)
+        assert not found, f"{where}: {found}"
