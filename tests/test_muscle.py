@@ -90,3 +90,52 @@ def test_bad_curve_file(tmp_path):
         load_curves(f)
     with pytest.raises(ValueError, match="strictly increasing"):
         hermite_curve([0, 0, 1], [0, 1, 0], True, True)
+
+
+def _searched(curve, xq):
+    """The curve by the all-knot search (the lookup before the O(1) cells): the reference."""
+    x, y, m = curve.x, curve.y, curve.slope
+    xc = jnp.clip(xq, x[0], x[-1])
+    i = jnp.clip(jnp.searchsorted(x, xc, side="right", method="compare_all") - 1, 0,
+                 x.shape[0] - 2)
+    h = x[i + 1] - x[i]
+    t = (xc - x[i]) / h
+    inside = ((1 + 2 * t) * (1 - t) ** 2 * y[i] + t * (1 - t) ** 2 * h * m[i]
+              + t**2 * (3 - 2 * t) * y[i + 1] + t**2 * (t - 1) * h * m[i + 1])
+    below = y[0] + m[0] * (xq - x[0])
+    above = y[-1] + m[-1] * (xq - x[-1])
+    return jnp.where(xq < x[0], below, jnp.where(xq > x[-1], above, inside))
+
+
+def _dense_samples(x):
+    """200,001 points over and beyond the knots, every knot, and its neighbouring floats."""
+    x = np.asarray(x)
+    grid = np.linspace(x[0] - 0.1, x[-1] + 0.1, 200_001)
+    return jnp.asarray(np.concatenate([grid, x, np.nextafter(x, -np.inf),
+                                       np.nextafter(x, np.inf)]))
+
+
+_lookup_and_search = jax.jit(lambda c, xq: (
+    jax.vmap(jax.value_and_grad(c))(xq), jax.vmap(jax.value_and_grad(lambda v: _searched(c, v)))(xq)))
+
+
+@pytest.mark.parametrize("table", ["dense", "sparse", "uneven"])
+@pytest.mark.parametrize("which", ["active", "passive"])
+def test_constant_time_lookup_is_the_searched_curve(table, which):
+    # the O(1) cell lookup gives the knot search's curve: values and slopes to 1e-12, on dense
+    # samples, at every knot and at the floats next to it
+    if table == "uneven":
+        rng = np.random.default_rng(3)
+        x = np.sort(np.concatenate([[0.5, 1.9], rng.uniform(0.5, 1.9, 60)]))
+        curve = hermite_curve(x, np.sin(3 * x) + 2, clamp_start=False, clamp_end=False)
+    else:
+        curve = getattr(CURVES if table == "dense" else SPARSE, which)
+    xq = _dense_samples(curve.x)
+    (v, d), (v_ref, d_ref) = _lookup_and_search(curve, xq)
+    assert float(jnp.max(jnp.abs(v - v_ref))) <= 1e-12
+    assert float(jnp.max(jnp.abs(d - d_ref))) <= 1e-12 * max(1.0, float(jnp.max(jnp.abs(d_ref))))
+    # and the segments are the searched ones wherever x is not a knot's neighbour
+    i_ref = np.clip(np.searchsorted(np.asarray(curve.x), np.asarray(xq[:200_001]), "right") - 1,
+                    0, curve.x.shape[0] - 2)
+    xc = jnp.clip(xq[:200_001], curve.x[0], curve.x[-1])
+    assert np.array_equal(np.asarray(jax.jit(curve.segment)(xc)), i_ref)

@@ -42,22 +42,48 @@ DEFAULT_CURVES_FILE = "force_length_millard2012_upat_dense.csv"
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class HermiteCurve:
-    """A C1 piecewise-cubic curve y(x) given by knots, values and slopes.
+    r"""A C1 piecewise-cubic curve y(x) given by knots, values and slopes.
 
     Outside ``[x[0], x[-1]]`` it continues as a straight line with the end slope (which is
     zero where the curve was clamped to zero there).
+
+    **Lookup in O(1).** The segment of a query x is found without searching the knots: the
+    range :math:`[x_0, x_{n-1}]` is cut into uniform cells of width w, chosen below the
+    smallest knot spacing, so that each cell holds at most one knot; ``cells[c]`` is the
+    index of the last knot at or below the left edge of cell c. A query's cell is
+    :math:`c = \lfloor (x - x_0)/w \rfloor`, and one comparison with the next knot (plus a
+    guard step each way against round-off in c) gives the segment i with
+    :math:`x_i \le x < x_{i+1}`: the segment ``searchsorted`` finds, at a fixed cost of a few
+    gathers whatever the number of knots (449 in the dense table, where the all-knot compare
+    cost grew with the table). ``cells`` holds knot indices as floats, so that the pytree
+    stays differentiable and stackable like every other leaf of the patient.
     """
 
     x: jax.Array
     y: jax.Array
     slope: jax.Array
+    cells: jax.Array  # (n_cells,) index of the last knot <= each cell's left edge (float)
+    cell_origin: jax.Array  # () x_0
+    cell_scale: jax.Array  # () 1 / w, cells per unit of x
+
+    def segment(self, xc: jax.Array) -> jax.Array:
+        """Index i (int) of the segment [x_i, x_{i+1}] holding xc (clipped to the knots),
+        the one ``searchsorted(x, xc, side="right") - 1`` gives, clipped to [0, n - 2]."""
+        x = self.x
+        n = x.shape[-1]
+        c = jnp.clip(jnp.floor((xc - self.cell_origin) * self.cell_scale), 0,
+                     self.cells.shape[-1] - 1).astype(jnp.int32)
+        i = self.cells[c].astype(jnp.int32)
+        i = i - (xc < x[i]).astype(jnp.int32)  # guard: round-off put xc one cell too far
+        i = jnp.clip(i, 0, n - 2)
+        for _ in range(2):  # the cell's own knot, and a guard step against round-off
+            i = i + (xc >= x[jnp.minimum(i + 1, n - 1)]).astype(jnp.int32)
+        return jnp.clip(i, 0, n - 2)
 
     def __call__(self, xq: jax.Array) -> jax.Array:
         x, y, m = self.x, self.y, self.slope
         xc = jnp.clip(xq, x[0], x[-1])
-        # compare_all: a dozen knots are compared at once (the default scan is a loop in XLA)
-        i = jnp.clip(jnp.searchsorted(x, xc, side="right", method="compare_all") - 1, 0,
-                     x.shape[0] - 2)
+        i = self.segment(xc)
         h = x[i + 1] - x[i]
         t = (xc - x[i]) / h
         h00 = (1 + 2 * t) * (1 - t) ** 2
@@ -68,6 +94,30 @@ class HermiteCurve:
         below = y[0] + m[0] * (xq - x[0])
         above = y[-1] + m[-1] * (xq - x[-1])
         return jnp.where(xq < x[0], below, jnp.where(xq > x[-1], above, inside))
+
+
+# The cell width is this fraction of the smallest knot spacing (below 1: a cell then holds at
+# most one knot); at most MAX_CELLS cells (a table whose smallest spacing is below
+# range / MAX_CELLS is refused).
+CELL_FRACTION = 0.999
+MAX_CELLS = 1_000_000
+
+
+def lookup_cells(x: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """(cells, origin, scale) of :class:`HermiteCurve`'s O(1) lookup for strictly increasing
+    knots x: cell c covers [x_0 + c/scale, x_0 + (c+1)/scale) and ``cells[c]`` is the index of
+    the last knot at or below its left edge."""
+    x = np.asarray(x, dtype=float)
+    width = CELL_FRACTION * float(np.min(np.diff(x)))
+    n_cells = int(np.ceil((x[-1] - x[0]) / width)) + 1
+    if n_cells > MAX_CELLS:
+        raise InputError(f"curve knots {np.min(np.diff(x)):.3g} apart over a range of "
+                         f"{x[-1] - x[0]:.3g} need {n_cells} lookup cells; at most "
+                         f"{MAX_CELLS} are allowed")
+    scale = 1.0 / width
+    edges = x[0] + np.arange(n_cells) / scale
+    cells = np.clip(np.searchsorted(x, edges, side="right") - 1, 0, len(x) - 2)
+    return cells.astype(float), float(x[0]), scale
 
 
 @jax.tree_util.register_dataclass
@@ -112,7 +162,9 @@ def hermite_curve(x, y, clamp_start: bool, clamp_end: bool) -> HermiteCurve:
         m[0] = 0.0
     if clamp_end:
         m[-1] = 0.0
-    return HermiteCurve(jnp.asarray(x), jnp.asarray(y), jnp.asarray(m))
+    cells, origin, scale = lookup_cells(x)
+    return HermiteCurve(jnp.asarray(x), jnp.asarray(y), jnp.asarray(m), jnp.asarray(cells),
+                        jnp.asarray(origin), jnp.asarray(scale))
 
 
 def load_curves(path: str | Path | None = None) -> ForceLengthCurves:
