@@ -9,10 +9,15 @@ def cmd_bench(args) -> str:
     return execute(args)
 
 
+#: the commands this module registers: name -> help (pineye.cli.run lists them without
+#: building their parsers)
+COMMANDS = {"bench": "speed benchmark: cold start, warm plans, a 1,000-patient batch, the "
+                     "sensitivity study, gradient-free baseline"}
+
+
 def register(subparsers) -> None:
     from .benchmark import add_arguments
 
-    p = subparsers.add_parser("bench", help="speed benchmark: cold start, warm plans, a "
-                              "1,000-patient batch, the sensitivity study, gradient-free baseline")
+    p = subparsers.add_parser("bench", help=COMMANDS["bench"])
     add_arguments(p)
     p.set_defaults(func=cmd_bench)

@@ -10,7 +10,16 @@ from pathlib import Path
 from .common import add_pathology_flags, format_plan, format_simulation
 from ..errors import InputError
 
-from ..surgery.procedures import PROCEDURES as PROCEDURE_CHOICES
+
+
+def __getattr__(name: str):
+    """``PROCEDURE_CHOICES`` (the procedures of :mod:`pineye.surgery.procedures`), loaded on
+    first use: listing the commands must not import the model."""
+    if name == "PROCEDURE_CHOICES":
+        from ..choices import PROCEDURES
+
+        return PROCEDURES
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 # The flag of each procedure option (the keyword names of surgery.procedures.plan_procedure).
 OPTION_FLAGS = {"recession_mm": "--recession", "fellow_patient": "--fellow-patient",
                 "share": "--share", "resect_cap_mm": "--resect-cap", "criterion": "--criterion"}
@@ -36,7 +45,9 @@ def _two_muscle_flags(parser: argparse.ArgumentParser) -> None:
 
 def _procedure_flags(parser: argparse.ArgumentParser, default: str | None = "unilateral",
                      allow_none: bool = False) -> None:
-    choices = PROCEDURE_CHOICES + (("none",) if allow_none else ())
+    from ..choices import PROCEDURES
+
+    choices = PROCEDURES + (("none",) if allow_none else ())
     parser.add_argument("--procedure", choices=choices, default=default,
                         required=default is None,
                         help="surgery for the post-operative outputs (default: %(default)s)"
@@ -239,7 +250,9 @@ def add_plan_procedure_flags(parser: argparse.ArgumentParser) -> None:
     """The flags ``pineye plan`` needs for two-muscle procedures (for pineye.cli to call on
     its plan parser): --procedure, --fellow-patient, --share, --resect-cap, --criterion,
     --lateral."""
-    parser.add_argument("--procedure", choices=PROCEDURE_CHOICES, default="unilateral",
+    from ..choices import PROCEDURES
+
+    parser.add_argument("--procedure", choices=PROCEDURES, default="unilateral",
                         help="one-muscle recession (default), bilateral recession, or "
                         "recess-resect on one eye")
     _two_muscle_flags(parser)
@@ -329,20 +342,32 @@ def plan_command(args) -> str:
     return text + extra_text
 
 
+#: the commands this module registers: name -> help (pineye.cli.run lists them without
+#: building their parsers), and their aliases
+COMMANDS = {
+    "plan": "recession (or two-muscle) plan for a measured deviation",
+    "simulate": "what-if: deviation left by a given recession",
+    "hess": "Hess-Lancaster chart of the patient's eye, pre- and post-operative (PNG)",
+    "ninegaze": "deviations in the nine diagnostic gazes, pre- and post-operative",
+    "procedure": "plan a one- or two-muscle procedure (unilateral, bilateral, recess-resect) "
+                 "with its lateral incomitance",
+}
+ALIASES = {"ninegaze": ("gaze",)}
+
+
 def register(subparsers) -> None:
     """Add the clinical sub-commands to pineye's argparse sub-parsers."""
-    p = subparsers.add_parser("plan", help="recession (or two-muscle) plan for a measured deviation")
+    p = subparsers.add_parser("plan", help=COMMANDS["plan"])
     add_pathology_flags(p)
     add_plan_procedure_flags(p)
     p.set_defaults(func=plan_command)
 
-    p = subparsers.add_parser("simulate", help="what-if: deviation left by a given recession")
+    p = subparsers.add_parser("simulate", help=COMMANDS["simulate"])
     p.add_argument("--recession", type=float, required=True, metavar="MM")
     add_pathology_flags(p)
     p.set_defaults(func=cmd_simulate)
 
-    p = subparsers.add_parser(
-        "hess", help="Hess-Lancaster chart of the patient's eye, pre- and post-operative (PNG)")
+    p = subparsers.add_parser("hess", help=COMMANDS["hess"])
     add_pathology_flags(p)
     _procedure_flags(p, allow_none=True)
     p.add_argument("--inner", type=float, default=15.0, metavar="DEG",
@@ -356,9 +381,8 @@ def register(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing files")
     p.set_defaults(func=cmd_hess)
 
-    p = subparsers.add_parser(
-        "ninegaze", aliases=["gaze"],
-        help="deviations in the nine diagnostic gazes, pre- and post-operative")
+    p = subparsers.add_parser("ninegaze", aliases=list(ALIASES["ninegaze"]),
+                              help=COMMANDS["ninegaze"])
     add_pathology_flags(p)
     _procedure_flags(p, allow_none=True)
     p.add_argument("--lateral", type=float, default=25.0, metavar="DEG",
@@ -371,9 +395,7 @@ def register(subparsers) -> None:
                    "drawn eyes of pineye plan --uncertainty")
     p.set_defaults(func=cmd_ninegaze)
 
-    p = subparsers.add_parser(
-        "procedure", help="plan a one- or two-muscle procedure (unilateral, bilateral, "
-        "recess-resect) with its lateral incomitance")
+    p = subparsers.add_parser("procedure", help=COMMANDS["procedure"])
     add_pathology_flags(p)
     _procedure_flags(p, default=None)
     p.add_argument("--lateral", type=float, default=25.0, metavar="DEG",

@@ -74,11 +74,7 @@ def format_simulation(s) -> str:
 
 
 def add_pathology_flags(parser: argparse.ArgumentParser, deviation_required: bool = True) -> None:
-    from ..model.forcelaw import FORCE_LAWS
-    from ..model.objective import OBJECTIVES
-    from ..model.patient import PULLEYS
-    from ..model.paths import PATHS
-    from ..surgery.pathology import DEFAULT_PATHOLOGY, PATHOLOGIES
+    from ..choices import DEFAULT_PATHOLOGY, FORCE_LAWS, OBJECTIVES, PATHOLOGIES, PATHS, PULLEYS
 
     parser.add_argument("--deviation", type=float, required=deviation_required,
                         metavar="PD", help="measured primary-gaze deviation, prism dioptres (> 0)")

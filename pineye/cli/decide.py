@@ -12,7 +12,7 @@ from ..errors import InputError
 
 def add_draw_flags(g, what: str) -> None:
     """--uncertainty (helped by ``what``), --draws N and --seed S on a parser or group."""
-    from ..surgery.uncertainty import DEFAULT_DRAWS, DEFAULT_SEED
+    from ..choices import DEFAULT_DRAWS, DEFAULT_SEED
 
     g.add_argument("--uncertainty", action="store_true", help=what)
     g.add_argument("--draws", type=int, default=DEFAULT_DRAWS, metavar="N",
@@ -22,7 +22,7 @@ def add_draw_flags(g, what: str) -> None:
 
 
 def add_decision_flags(parser: argparse.ArgumentParser) -> None:
-    from ..surgery.uncertainty import DEFAULT_WINDOW_MM
+    from ..choices import DEFAULT_WINDOW_MM
 
     g = parser.add_argument_group("decisions under uncertainty")
     add_draw_flags(g, "each 0.5 mm option's distribution of outcomes over the anatomical "

@@ -37,9 +37,15 @@ def cmd_import(args) -> str:
             f"{'active (Demer)' if args.active_pulleys else 'fixed'} pulleys)")
 
 
+#: the commands this module registers: name -> help (pineye.cli.run lists them without
+#: building their parsers)
+COMMANDS = {"export": "write a patient as an OpenSim 4.x model",
+            "import": "make a pineye patient from a UPAT-style OpenSim eye"}
+
+
 def register(subparsers) -> None:
     """Register ``export`` and ``import`` on the pineye command line."""
-    p = subparsers.add_parser("export", help="write a patient as an OpenSim 4.x model")
+    p = subparsers.add_parser("export", help=COMMANDS["export"])
     p.add_argument("--osim", type=Path, required=True, metavar="FILE", help="the .osim to write")
     p.add_argument("--patient", type=Path, help="patient URDF (default: the bundled emmetropic eye)")
     p.add_argument("--activations", choices=("healthy", "zero"), default="healthy",
@@ -48,7 +54,7 @@ def register(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=cmd_export)
 
-    p = subparsers.add_parser("import", help="make a pineye patient from a UPAT-style OpenSim eye")
+    p = subparsers.add_parser("import", help=COMMANDS["import"])
     p.add_argument("--osim", type=Path, required=True, metavar="FILE")
     p.add_argument("--out", type=Path, required=True, metavar="PATIENT.urdf")
     p.add_argument("--side", choices=("right", "left"), default="right")

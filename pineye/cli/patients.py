@@ -70,6 +70,12 @@ def cmd_patient(args) -> str:
 
 
 
+#: the commands this module registers: name -> help (pineye.cli.run lists them without
+#: building their parsers)
+COMMANDS = {"describe": "summary of a patient's plant at primary gaze",
+            "patient": "write a patient URDF from refraction or biometry"}
+
+
 def register(sub) -> None:
     """Add describe and patient to pineye's sub-parsers."""
     from ..model.patient import PULLEYS
@@ -77,13 +83,13 @@ def register(sub) -> None:
                                   DEFAULT_PULLEY_POSITION, DEFAULT_ROTATION_CENTRE, GROWTH_RULES,
                                   INSERTION_RULES, MUSCLE_RULES, PULLEY_RULES, ROTATION_CENTRES)
 
-    p = sub.add_parser("describe", help="summary of a patient's plant at primary gaze")
+    p = sub.add_parser("describe", help=COMMANDS["describe"])
     p.add_argument("--patient", type=Path)
     p.add_argument("--pulleys", choices=PULLEYS, default="active")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_describe)
 
-    p = sub.add_parser("patient", help="write a patient URDF from refraction or biometry")
+    p = sub.add_parser("patient", help=COMMANDS["patient"])
     p.add_argument("--refraction", type=float, default=0.0, metavar="D",
                    help="spherical equivalent, dioptres (negative = myopia)")
     p.add_argument("--axial-length", type=float, metavar="MM",

@@ -34,16 +34,37 @@ class Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: error: {message}")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def requested_command(argv: list[str]) -> str:
+    """The command named on the command line ("" when none is: ``pineye --help``)."""
+    for token in argv:
+        if token == "--":
+            break
+        if not token.startswith("-"):
+            return token
+    return ""
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """pineye's parser. ``only`` (a command name, or "" for none) builds the arguments of
+    that command alone and lists the others by name and help: what a command line needs,
+    without importing the modules (and JAX) behind the other commands' options. None (the
+    default) builds every command's arguments."""
     parser = Parser(prog="pineye", description=(
         "Strabismus surgery planned from a static, differentiable model of the eye."))
     sub = parser.add_subparsers(dest="command", required=True)
     # Each command module adds its parsers (register(subparsers)); a parser's func returns
-    # the text to print.
+    # the text to print. COMMANDS (name -> help) and ALIASES list them without building them.
     import importlib
 
     for name in COMMAND_MODULES:
-        importlib.import_module(f"pineye.cli.{name}").register(sub)
+        module = importlib.import_module(f"pineye.cli.{name}")
+        aliases = getattr(module, "ALIASES", {})
+        names = set(module.COMMANDS) | {a for al in aliases.values() for a in al}
+        if only is None or only in names:
+            module.register(sub)
+            continue
+        for command, help_text in module.COMMANDS.items():
+            sub.add_parser(command, aliases=list(aliases.get(command, ())), help=help_text)
     from importlib.metadata import entry_points
 
     for plugin in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
@@ -77,7 +98,8 @@ def check_flags(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(only=requested_command(argv))
     try:
         args = parser.parse_args(argv)
     except UsageError as exc:

@@ -271,10 +271,17 @@ def _eyes_flag(p):
                    help="exo: LR recession for exotropia (default); eso: MR for esotropia")
 
 
+#: the commands this module registers: name -> help (pineye.cli.run lists them without
+#: building their parsers)
+COMMANDS = {"validate": "planned recessions against clinical intervals",
+            "calibrate": "fit the planning tone to the emmetropic clinical intervals (15-25 PD, LR)",
+            "study": "studies: myopia, sensitivity, activations"}
+
+
 def register(subparsers) -> None:
     from ..model.objective import OBJECTIVES
     from ..studies.calibration import OBJECTIVES as CALIBRATION_OBJECTIVES
-    p = subparsers.add_parser("validate", help="planned recessions against clinical intervals")
+    p = subparsers.add_parser("validate", help=COMMANDS["validate"])
     _table_flag(p)
     _out_flags(p, "out/validation")
     p.add_argument("--patient", type=Path, help="patient URDF (default: the bundled "
@@ -286,8 +293,7 @@ def register(subparsers) -> None:
                    "tone target; pineye.model.objective)")
     p.set_defaults(func=cmd_validate)
 
-    p = subparsers.add_parser("calibrate", help="fit the planning tone to the emmetropic "
-                              "clinical intervals (15-25 PD, LR)")
+    p = subparsers.add_parser("calibrate", help=COMMANDS["calibrate"])
     _table_flag(p)
     p.add_argument("--out", type=Path, metavar="FILE",
                    help="where to write the calibration (default: "
@@ -310,7 +316,7 @@ def register(subparsers) -> None:
                    "if it does not lower the mean interval error")
     p.set_defaults(func=cmd_calibrate)
 
-    study = subparsers.add_parser("study", help="studies: myopia, sensitivity, activations")
+    study = subparsers.add_parser("study", help=COMMANDS["study"])
     studies = study.add_subparsers(dest="study", required=True, metavar="STUDY")
 
     p = studies.add_parser("myopia", help="recession vs deviation for emmetropic, -3, -6, "

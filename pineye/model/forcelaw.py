@@ -38,7 +38,7 @@ import jax.numpy as jnp
 
 from ..errors import InputError
 
-FORCE_LAWS = ("lti", "hill")
+from ..choices import FORCE_LAWS  # noqa: E402  ("lti", "hill")
 DEFAULT_FORCE_LAW = "lti"
 LTI_FILE = "force_law_lti.json"
 

@@ -55,7 +55,7 @@ import jax.numpy as jnp
 from ..errors import InputError
 from .rotations import log_so3
 
-OBJECTIVES = ("activation", "recruitment")
+from ..choices import OBJECTIVES  # noqa: E402  ("activation", "recruitment")
 DEFAULT_OBJECTIVE = "activation"
 #: Theta (rad): the half-range over which recruitment thresholds are spread (50 deg).
 RECRUITMENT_RANGE_RAD = math.radians(50.0)

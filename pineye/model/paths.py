@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from ..errors import InputError
 from .wrapping import section_path
 
-PATHS = ("straight", "wrapped")
+from ..choices import PATHS  # noqa: E402  ("straight", "wrapped")
 DEFAULT_PATHS = "straight"
 
 

@@ -431,7 +431,7 @@ def _check_physical(patient: Patient, where: str) -> None:
         raise PatientFileError(f"{where}: {problem}")
 
 
-PULLEYS = ("active", "fixed")  # pulleys that follow the gaze (Kono, Clark & Demer 2002) or held at primary
+from ..choices import PULLEYS  # noqa: E402  ("active", "fixed"): following the gaze, or held
 
 
 def load_patient_text(text: str, *, where: str = "patient file", path: Path | None = None,

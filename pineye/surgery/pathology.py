@@ -128,8 +128,7 @@ def fit_force_ratio(patient, activations, muscle_mask, target_rad,
 # * ``paretic``: the antagonist of the operated muscle weak, its F_max scaled down (a sixth
 #   nerve palsy is an LR paresis: esotropia, operated on the MR), the healthy command.
 
-PATHOLOGIES = ("comitant", "overacting", "paretic")
-DEFAULT_PATHOLOGY = "comitant"
+from ..choices import DEFAULT_PATHOLOGY, PATHOLOGIES  # noqa: E402
 ANTAGONIST = {"LR": "MR", "MR": "LR"}
 # A paretic muscle keeps between 2 % and all of its nominal strength (a complete palsy keeps
 # passive, not active, force: the lower end stands for it).

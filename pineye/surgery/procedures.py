@@ -63,7 +63,7 @@ from ..checks import choice, number, require_finite
 from ..units import MM
 from ..errors import InputError, NoSolutionError
 
-PROCEDURES = ("unilateral", "bilateral", "recess-resect")
+from ..choices import PROCEDURES  # noqa: E402  ("unilateral", "bilateral", "recess-resect")
 #: The options each procedure takes (keyword names of plan_procedure); another procedure's
 #: option is refused. The one table the command line and the web page read too.
 PROCEDURE_OPTIONS = {"unilateral": ("recession_mm",),

@@ -91,9 +91,7 @@ from .pathology import (DEFAULT_PATHOLOGY, check_pathology, horizontal_deviation
 from ..model.insertions import recession_path, with_insertion
 from .recession import RECESSION_SEARCH_RANGE_M, fit_recession, read_recession_fit, recessed
 
-DEFAULT_DRAWS = 1000
-DEFAULT_SEED = 0
-DEFAULT_WINDOW_MM = 2.5
+from ..choices import DEFAULT_DRAWS, DEFAULT_SEED, DEFAULT_WINDOW_MM  # noqa: E402
 SUCCESS_PD = 10.0  # motor success: within 10 PD (Hatt 2012)
 TIGHT_PD = 5.0
 RECESSION_LIMIT_MM = RECESSION_SEARCH_RANGE_M[1] / MM
