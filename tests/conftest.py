@@ -25,6 +25,13 @@ from pineye.model.patient import load_patient  # noqa: E402
 from pineye.model.rotations import exp_so3  # noqa: E402
 
 
+def pytest_configure(config):
+    # A test that must stay long (a whole study, a fresh process) says so; CI runs it, a
+    # local run may leave it out with -m "not slow". Nothing is skipped by default.
+    config.addinivalue_line("markers", "slow: a test that must stay long (runs in CI; "
+                            "deselect locally with -m 'not slow')")
+
+
 @pytest.fixture(scope="session")
 def patient_model():
     return load_patient()

@@ -18,6 +18,7 @@ _spec.loader.exec_module(regression)
 BASELINE = regression.load_baseline()
 
 
+@pytest.mark.slow  # six plans (two of them two-muscle) and a nine-gaze table, each compiled
 @pytest.mark.parametrize("section", regression.CHEAP)
 def test_numbers_match_the_baseline(section):
     current, _ = regression.compute([section])
