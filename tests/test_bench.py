@@ -122,3 +122,36 @@ def test_missing_sensitivity_study_prints_na_not_a_number(bench):
 def test_bad_sizes_are_refused(bench, capsys):
     assert bench.main(["--plans", "0", "--skip-cold"]) == 2
     assert "--plans must be between 1 and 10000" in capsys.readouterr().err
+
+
+def _options(bench, argv):
+    parser = bench.argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    options = parser.parse_args(argv)
+    bench.check_options(options)
+    return options
+
+
+def test_quick_keeps_an_explicit_plans_and_sizes_are_range_checked(bench):
+    assert _options(bench, ["--quick"]).plans == 3
+    assert _options(bench, ["--quick", "--plans", "7"]).plans == 7
+    assert _options(bench, []).plans == 25
+    for argv, needle in ((["--plans", "0"], "--plans must be between 1 and 10000"),
+                         (["--plans", "10001"], "--plans must be between 1 and 10000"),
+                         (["--quick", "--plans", "-2"], "--plans must be between 1"),
+                         (["--reference", "/nonexistent/python"], "not an executable")):
+        with pytest.raises(ValueError, match=needle):
+            _options(bench, argv)
+
+
+def test_reference_is_run_with_the_same_sizes_and_shown_as_ratios(bench):
+    options = _options(bench, ["--quick", "--plans", "5"])
+    argv = bench.reference_argv(options)
+    assert argv[:2] == ["--plans", "5"] and "--skip-cold" in argv and "--quick" not in argv
+    this = {"warm_plan": {"wall_s": {"median": 0.004}}, "batch": {"wall_s": 0.5},
+            "memory": {"benchmark_process_max_rss_mb": 500.0}, "cold_start": None}
+    ref = {"warm_plan": {"wall_s": {"median": 0.008}}, "batch": {"wall_s": 0.25},
+           "memory": {"benchmark_process_max_rss_mb": 1000.0}}
+    ratios = {r["figure"]: r["ratio"] for r in bench.reference_ratios(this, ref)}
+    assert ratios == {"warm full plan, median": 2.0, "batch of patients, warm": 0.5,
+                      "peak memory of the benchmark process": 2.0}

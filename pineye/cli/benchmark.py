@@ -46,12 +46,31 @@ _LOG_PATTERNS = {  # JAX_LOG_COMPILES=1 lines: what, and the regex of (function,
     "trace_s": r"Finished tracing (?:\+ transforming )?(?P<fn>\S+) for \w+ in "
                r"(?P<s>[0-9.eE+-]+) sec",
 }
-TARGETS = {  # the benchmark issue's targets on a 2-core machine
-    "cold_start_s": 10.0,
-    "warm_plan_ms": 10.0,
-    "batch_1000_s": 1.0,
-    "sensitivity_s": 10.0,
+TARGETS = {  # the targets on a 2-core machine
+    "cold_start_s": 10.0,  # fresh process, no compilation cache
+    "fresh_plan_cached_s": 3.0,  # fresh `pineye plan`, compilation cache filled
+    "warm_plan_ms": 2.0,
+    "batch_1000_s": 0.2,
+    "sensitivity_s": 3.0,
+    "uncertainty_s": 0.3,  # 1,000 draws x the default window's options
+    "memory_mb": 1024.0,  # peak RSS of the benchmark process
 }
+# Fresh processes of the command line (python -m pineye ...): what a user waits for.
+CLI_COMMANDS = {
+    "help": ["--help"],
+    "plan_help": ["plan", "--help"],
+    "plan": ["plan", "--deviation", "25", "--exo"],
+}
+# The reference's figures shown as ratios (reference / this code: > 1 means this code is
+# faster): (label, key path into the results).
+RATIO_ROWS = (
+    ("cold start, no compilation cache", ("cold_start", "wall_s", "median")),
+    ("cold start, compilation cache filled", ("cold_start_cached", "wall_s", "median")),
+    ("warm full plan, median", ("warm_plan", "wall_s", "median")),
+    ("batch of patients, warm", ("batch", "wall_s")),
+    ("sensitivity study, 2nd call", ("sensitivity", "wall_s")),
+    ("peak memory of the benchmark process", ("memory", "benchmark_process_max_rss_mb")),
+)
 # the reference implementation's reported time for one full three-step pipeline (workstation)
 REFERENCE_PIPELINE_S = 18.3
 RECESSION_AGREEMENT_MM = 1e-3
@@ -173,6 +192,74 @@ def measure_cold_start(cache_dir: str | None = None, repeats: int = 1,
     return {"wall_s": _spread([r[0] for r in runs]), "cpu_s": _spread([r[1] for r in runs]),
             "max_rss_mb": max(r[2] for r in runs), "cached": cache_dir is not None,
             "compile_log": parse_compile_log(runs[-1][3])}
+
+
+def measure_cli(cache_dir: str) -> dict:
+    """Wall time (s) of fresh ``python -m pineye`` processes: ``--help``, ``plan --help`` and
+    ``plan --deviation 25 --exo`` twice on the compilation cache ``cache_dir`` (the first run
+    fills it, the second is what every later command costs), with the number of XLA programs
+    each plan process compiled (JAX_LOG_COMPILES=1: with the cache filled they are loaded, not
+    compiled, but still logged)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_PERSISTENT_CACHE")
+           and k not in ("JAX_COMPILATION_CACHE_DIR", "PINEYE_NO_COMPILE_CACHE")}
+    repo = str(Path(__file__).resolve().parent.parent.parent)
+    env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PINEYE_JAX_CACHE_DIR"] = str(cache_dir)
+    env["JAX_LOG_COMPILES"] = "1"
+
+    def once(argv):
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "pineye", *argv], env=env,
+                              capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise SolverError(f"pineye {' '.join(argv)} failed ({proc.returncode}): "
+                              f"{proc.stderr[-500:]}")
+        return wall, proc.stderr
+
+    out = {}
+    for name in ("help", "plan_help"):
+        out[name + "_s"] = once(CLI_COMMANDS[name])[0]
+    wall, err = once(CLI_COMMANDS["plan"])
+    out["plan_first_s"], out["plan_first_compile_log"] = wall, parse_compile_log(err)
+    wall, err = once(CLI_COMMANDS["plan"])
+    out["plan_cached_s"], out["plan_cached_compile_log"] = wall, parse_compile_log(err)
+    return out
+
+
+def measure_reference(python: str, argv: list[str]) -> dict:
+    """The reference code's own benchmark (``python -m pineye bench --json`` of the
+    interpreter whose environment holds it), run with the same sizes in this run; its JSON."""
+    code = "import sys; from pineye.cli import main; sys.exit(main(sys.argv[1:]))"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    proc = subprocess.run([python, "-c", code, "bench", *argv, "--json"], env=env,
+                          capture_output=True, text=True, cwd=tempfile.gettempdir())
+    if proc.returncode != 0:
+        raise SolverError(f"the reference benchmark ({python}) failed ({proc.returncode}): "
+                          f"{proc.stderr[-500:]}")
+    text = proc.stdout
+    return json.loads(text[text.index("{"):])
+
+
+def _at(tree, path):
+    for key in path:
+        if not isinstance(tree, dict) or tree.get(key) is None:
+            return None
+        tree = tree[key]
+    return float(tree) if isinstance(tree, (int, float)) else None
+
+
+def reference_ratios(results: dict, reference: dict) -> list[dict]:
+    """One row per figure both runs have: the reference's value, this code's, and the ratio
+    reference / this (> 1: this code is faster or smaller)."""
+    rows = []
+    for label, path in RATIO_ROWS:
+        mine, ref = _at(results, path), _at(reference, path)
+        if mine is None or ref is None or mine <= 0:
+            continue
+        rows.append({"figure": label, "reference": ref, "this": mine, "ratio": ref / mine,
+                     "unit": "MB" if "memory" in path else "s"})
+    return rows
 
 
 def measure_warm_plans(n: int, lo: float = 15.0, hi: float = 35.0) -> dict:
@@ -414,7 +501,20 @@ def run(options) -> dict:
                               else measure_sensitivity(options.sensitivity_wait))
     results["sensitivity_skipped"] = bool(options.skip_sensitivity)
     results["memory"] = {"benchmark_process_max_rss_mb": peak_rss_mb()}
+    if options.skip_cold:
+        results["cli"] = None
+    else:
+        with tempfile.TemporaryDirectory(prefix="pineye-cli-cache-") as cache:
+            results["cli"] = measure_cli(cache)
     results["benchmark_wall_s"] = time.perf_counter() - t_run
+    results["reference"] = None
+    if getattr(options, "reference", None) is not None:
+        argv = reference_argv(options)
+        ref = measure_reference(str(options.reference), argv)
+        results["reference"] = {"python": str(options.reference), "argv": argv,
+                                "load_average_at_start": ref.get("machine", {}).get(
+                                    "load_average_at_start", []),
+                                "ratios": reference_ratios(results, ref)}
     _check_finite(results)
     return results
 
@@ -447,6 +547,18 @@ def format_table(r: dict) -> str:
     def row(metric, value, target="", met=""):
         rows.append((metric, value, target, met))
 
+    cli = r.get("cli")
+    if cli is not None:
+        row("fresh `pineye --help` (python -m pineye)", f"{cli['help_s']:.2f} s")
+        row("fresh `pineye plan --help`", f"{cli['plan_help_s']:.2f} s")
+        first, cached = cli["plan_first_compile_log"], cli["plan_cached_compile_log"]
+        row("fresh `pineye plan --deviation 25 --exo`, empty cache (fills it)",
+            f"{cli['plan_first_s']:.2f} s ({first['xla_programs']} XLA programs, "
+            f"{first['xla_compile_s']:.1f} s compiling)", "<= 10 s",
+            _met(cli["plan_first_s"], TARGETS["cold_start_s"]))
+        row("fresh `pineye plan --deviation 25 --exo`, cache filled",
+            f"{cli['plan_cached_s']:.2f} s", "<= 3 s",
+            _met(cli["plan_cached_s"], TARGETS["fresh_plan_cached_s"]))
     cold = r["cold_start"]
     if cold is None:
         row("cold start: import + first plan (fresh process)", "skipped", "<= 10 s", "n/a")
@@ -470,12 +582,12 @@ def format_table(r: dict) -> str:
         if cached is not None:
             row("  same, persistent JAX compilation cache filled",
                 f"{cached['wall_s']['median']:.2f} s (CPU {cached['cpu_s']['median']:.2f} s)",
-                "(CLI default)", _met(cached["wall_s"]["median"], TARGETS["cold_start_s"]))
+                "<= 3 s", _met(cached["wall_s"]["median"], TARGETS["fresh_plan_cached_s"]))
 
     wp = r["warm_plan"]
     w = wp["wall_s"]
     row(f"warm full plan, median of {w['n']} ({wp['deviations_pd'][0]:g}-"
-        f"{wp['deviations_pd'][-1]:g} PD)", _ms(w["median"]), "<= 10 ms",
+        f"{wp['deviations_pd'][-1]:g} PD)", _ms(w["median"]), "<= 2 ms",
         _met(w["median"], TARGETS["warm_plan_ms"] / 1e3))
     row("  spread: IQR (q1-q3) / min / max",
         f"{w['iqr'] * 1e3:.2f} ({w['q1'] * 1e3:.2f}-{w['q3'] * 1e3:.2f}) / "
@@ -490,7 +602,7 @@ def format_table(r: dict) -> str:
 
     b = r["batch"]
     row(f"batch of {b['n']} virtual patients, warm (vmap)", f"{b['wall_s']:.3f} s",
-        "<= 1 s (n = 1000)",
+        "<= 0.2 s (n = 1000)",
         _met(b["wall_s"], TARGETS["batch_1000_s"]) if b["n"] >= 1000 else "n/a (n < 1000)")
     row("  per patient", f"{b['per_patient_ms']:.3f} ms")
     labels = {"activation_map": "activation maps + batched QP solve (vmap)",
@@ -516,8 +628,10 @@ def format_table(r: dict) -> str:
             load = (f" (CPU {w['cpu_s']:.2f} s, load average {w['load_average']:.1f})"
                     if "cpu_s" in w else "")
             row(f"uncertainty of one plan: {u['draws']} draws x {w['options']} options "
-                f"({what}), warm", f"{w['wall_s']:.2f} s{load}", "<= 1 s",
-                _met(w["wall_s"], 1.0) if u["draws"] >= 1000 else "n/a (draws < 1000)")
+                f"({what}), warm", f"{w['wall_s']:.2f} s{load}",
+                "<= 0.3 s" if name == "window" else "",
+                (_met(w["wall_s"], TARGETS["uncertainty_s"]) if u["draws"] >= 1000
+                 else "n/a (draws < 1000)") if name == "window" else "")
         row("  steps (all doses): " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in
                                                u["all_doses"]["steps_s"].items()), "")
         row("  first call incl. JIT compile", f"{u['first_call_s']:.2f} s")
@@ -525,13 +639,12 @@ def format_table(r: dict) -> str:
     sens = r["sensitivity"]
     if sens is None:
         value = "skipped" if r.get("sensitivity_skipped") else "n/a (not available)"
-        row("sensitivity study (run_sensitivity_study)", value, "<= 10 s", "n/a")
+        row("sensitivity study (run_sensitivity_study)", value, "<= 3 s", "n/a")
     else:
         runs = f", {sens['pipeline_runs']} runs" if sens.get("pipeline_runs") else ""
         row("sensitivity study (run_sensitivity_study), 2nd call", f"{sens['wall_s']:.2f} s{runs}",
-            "<= 10 s", _met(sens["wall_s"], TARGETS["sensitivity_s"]))
-        row("  first call in this process", f"{sens['first_call_s']:.2f} s", "<= 10 s",
-            _met(sens["first_call_s"], TARGETS["sensitivity_s"]))
+            "<= 3 s", _met(sens["wall_s"], TARGETS["sensitivity_s"]))
+        row("  first call in this process", f"{sens['first_call_s']:.2f} s")
 
     bl = r["baseline"]
     if bl is None:
@@ -563,7 +676,8 @@ def format_table(r: dict) -> str:
             "yes" if bl["same_plan"] else "NO")
 
     mem = r["memory"]
-    row("peak memory: benchmark process (ru_maxrss)", f"{mem['benchmark_process_max_rss_mb']:.0f} MB")
+    row("peak memory: benchmark process (ru_maxrss)", f"{mem['benchmark_process_max_rss_mb']:.0f} MB",
+        "<= 1 GB", _met(mem["benchmark_process_max_rss_mb"], TARGETS["memory_mb"]))
     if cold is not None:
         row("peak memory: cold-start process (ru_maxrss)", f"{cold['max_rss_mb']:.0f} MB")
     row(f"peak Python heap, {b['n']}-patient batch (tracemalloc)",
@@ -590,6 +704,16 @@ def format_table(r: dict) -> str:
                  "ru_maxrss)")
     footer = [""] + [f"note: {n}" for n in notes] + [
         f"benchmark wall time {r['benchmark_wall_s']:.1f} s"]
+    ref = r.get("reference")
+    if ref is not None:
+        ref_load = "/".join(str(v) for v in ref["load_average_at_start"]) or "n/a"
+        footer += ["", f"reference code, benchmarked in the same run ({ref['python']}; load "
+                   f"average at its start {ref_load}); ratio = reference / this code:"]
+        for x in ref["ratios"]:
+            fmt_v = (lambda v: f"{v:.0f} MB") if x["unit"] == "MB" else (
+                lambda v: f"{v * 1e3:.2f} ms" if v < 1 else f"{v:.2f} s")
+            footer.append(f"  {x['figure']:<40} {fmt_v(x['reference']):>10} -> "
+                          f"{fmt_v(x['this']):>10}  {x['ratio']:6.2f}x")
     return "\n".join(header + [fmt(x) for x in rows] + footer)
 
 
@@ -597,8 +721,9 @@ def format_table(r: dict) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--plans", type=int, default=25,
-                        help="warm plans, deviations spread over 15-35 PD (default 25)")
+    parser.add_argument("--plans", type=int, default=None,
+                        help="warm plans, deviations spread over 15-35 PD (default 25; 3 "
+                        "with --quick)")
     parser.add_argument("--batch", type=int, default=1000,
                         help="virtual patients planned at once (default 1000)")
     parser.add_argument("--baseline", type=int, default=5,
@@ -618,9 +743,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", "--tiny", action="store_true",
                         help="smoke-test sizes: --plans 3 --batch 10 --baseline 1 "
                         "--skip-sensitivity --skip-cold")
+    parser.add_argument("--reference", type=Path, metavar="PYTHON",
+                        help="the Python interpreter of another pineye checkout (e.g. an "
+                        "older release's venv/bin/python): its benchmark is run in the same "
+                        "run with the same sizes and the figures are printed as ratios")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--out", type=Path, metavar="FILE", help="also write the output here")
     parser.add_argument("--force", action="store_true", help="overwrite --out")
+
+
+def reference_argv(options) -> list[str]:
+    """The size flags of this run, for the reference's benchmark."""
+    argv = ["--plans", str(options.plans), "--batch", str(options.batch), "--baseline",
+            str(options.baseline), "--seed", str(options.seed), "--cold-repeats",
+            str(options.cold_repeats)]
+    for flag, on in (("--no-cold-cache", not options.cold_cache),
+                     ("--skip-cold", options.skip_cold),
+                     ("--skip-sensitivity", options.skip_sensitivity),
+                     ("--skip-baseline", options.skip_baseline)):
+        if on:
+            argv.append(flag)
+    return argv
 
 
 # Upper bounds of the benchmark's sizes (a run beyond them takes hours).
@@ -628,9 +771,12 @@ BENCH_LIMITS = {"plans": 10_000, "batch": 100_000, "baseline": 100, "cold_repeat
 
 
 def check_options(options) -> None:
-    if options.quick:
-        options.plans, options.batch, options.baseline = 3, 10, 1
+    if options.quick:  # smoke-test sizes; an explicit --plans is kept
+        options.plans = 3 if options.plans is None else options.plans
+        options.batch, options.baseline = 10, 1
         options.skip_sensitivity = options.skip_cold = True
+    elif options.plans is None:
+        options.plans = 25
     from ..checks import count, number, user_path
     from ..outputs import check_outputs
 
@@ -642,6 +788,11 @@ def check_options(options) -> None:
     if options.out is not None:
         out = user_path(options.out, "--out")
         check_outputs(out.parent, [out.name], options.force)
+    if options.reference is not None:
+        ref = user_path(options.reference, "--reference")
+        if not (ref.is_file() and os.access(ref, os.X_OK)):
+            raise InputError(f"--reference {ref}: not an executable Python interpreter")
+        options.reference = ref
 
 
 def execute(options) -> str:

@@ -59,12 +59,37 @@ def enable(directory: str | os.PathLike | None = None) -> Path:
     return path
 
 
-def enable_for_command_line() -> Path | None:
+def is_empty(directory: Path) -> bool:
+    """True when ``directory`` holds no compiled program yet (missing or empty)."""
+    try:
+        return not any(Path(directory).iterdir())
+    except OSError:
+        return True
+
+
+FILLING_MESSAGE = ("pineye: first run on this machine: compiling the model's programs and "
+                   "keeping them in {path} (later commands start in seconds)")
+
+
+def enable_for_command_line(announce=None) -> Path | None:
     """What ``pineye`` does at start: enable the cache unless $PINEYE_NO_COMPILE_CACHE is set.
-    A cache that cannot be created only costs speed, so it is then left off (None)."""
+    A cache that cannot be created only costs speed, so it is then left off (None).
+
+    When the cache is empty, ``announce`` (default: a line on standard error) is called with
+    :data:`FILLING_MESSAGE`: this command fills it and takes longer than the later ones."""
     if os.environ.get(ENV_DISABLE, "").strip() not in ("", "0"):
         return None
+    path = default_directory()
+    empty = is_empty(path)
     try:
-        return enable()
+        path = enable(path)
     except OSError:
         return None
+    if empty:
+        if announce is None:
+            import sys
+
+            def announce(message):
+                print(message, file=sys.stderr, flush=True)
+        announce(FILLING_MESSAGE.format(path=path))
+    return path
