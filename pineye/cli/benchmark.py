@@ -168,7 +168,7 @@ def measure_cold_start(cache_dir: str | None = None, repeats: int = 1,
            and k != "JAX_COMPILATION_CACHE_DIR"}
     if cache_dir is not None:  # pineye.cli.compile_cache.enable(), then the command
         command = f"import pineye.cli.compile_cache as c; c.enable({str(cache_dir)!r}); " + command
-    repo = str(Path(__file__).resolve().parent.parent)
+    repo = str(Path(__file__).resolve().parent.parent.parent)  # the checkout holding pineye/
     env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env["JAX_LOG_COMPILES"] = "1"  # log lines only; they do not change what is compiled
 
