@@ -32,7 +32,7 @@ from pathlib import Path
 # the same rank may not import each other. "pineye" is the package's own __init__ (the public
 # face, which nothing inside may import), "__main__" the ``python -m pineye`` entry.
 RANK = {
-    "errors": 0, "version": 0, "data": 0,
+    "errors": 0, "version": 0, "data": 0, "choices": 0,
     "units": 1, "inputs": 1,
     "checks": 2, "datafiles": 2,
     "outputs": 3,
