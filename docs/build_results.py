@@ -349,7 +349,8 @@ def run_piece(piece: Piece) -> float:
             (outputs / f"{piece.name}-summary.md").write_text(summary)
             lines += ["## Summary", "", summary, ""]
         for k, (step, text) in enumerate(zip(piece.steps, texts), 1):
-            (outputs / f"{piece.name}-{k}.txt").write_text(f"$ {step.shown()}\n{text}")
+            if step.show:  # a file the page renders (bench --json) is not kept raw
+                (outputs / f"{piece.name}-{k}.txt").write_text(f"$ {step.shown()}\n{text}")
             lines += [f"## `{step.shown()}`", ""]
             if step.note:
                 lines += [step.note, ""]
