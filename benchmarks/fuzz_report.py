@@ -1,60 +1,89 @@
-"""Run the fuzz suite (tests/test_fuzz.py) at a budget and print its figures.
+"""Run the fuzz suite (tests/test_fuzz.py) at a budget and print its table of outcomes.
 
-    PINEYE_FUZZ_EXAMPLES=10000 python benchmarks/fuzz_report.py [--timeout S] [--json FILE]
+    python benchmarks/fuzz_report.py                 # the full run: 10,000 inputs
+    python benchmarks/fuzz_report.py --examples 240  # the default suite's subset
+    python benchmarks/fuzz_report.py --timeout 60 --json fuzz.json
 
-Prints: tried, ok, clear error, crash, silent wrong, hang (a call that outlives the
-per-call timeout, default 120 s), and the first failures of each kind. Exit status 0 when
-crash, silent wrong and hang are all 0.
+The table has one row per surface (a public function, a command, the input or output rule
+of a reader or writer, an invariant): inputs, OK, clear error, and each fault class (foreign
+exception, NaN, hang, silent wrong, wrong error, file outside/overwritten). A fault fails its
+test (the suite has no mode that counts faults instead of failing), so a failing run's table
+stops at the first fault of that test; the exit status is pytest's.
 """
 
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+COLUMNS = ("inputs", "ok", "clear error", "foreign exception", "NaN", "hang", "silent wrong",
+           "wrong error", "file outside/overwritten")
+HEADERS = ("inputs", "OK", "clear error", "foreign exc.", "NaN", "hang", "silent wrong",
+           "wrong error", "file outside/overwr.")
+
+
+def format_table(surfaces: dict) -> str:
+    width = max([len("surface"), len("total")] + [len(s) for s in surfaces])
+    widths = [max(len(h), 6) for h in HEADERS]
+    lines = ["  ".join(["surface".ljust(width)] + [h.rjust(w) for h, w in zip(HEADERS, widths)])]
+    lines.append("-" * len(lines[0]))
+    total = dict.fromkeys(COLUMNS, 0)
+    for name in sorted(surfaces):
+        row = surfaces[name]
+        for c in COLUMNS:
+            total[c] += row.get(c, 0)
+        lines.append("  ".join([name.ljust(width)] + [str(row.get(c, 0)).rjust(w)
+                                                      for c, w in zip(COLUMNS, widths)]))
+    lines.append("-" * len(lines[0]))
+    lines.append("  ".join(["total".ljust(width)] + [str(total[c]).rjust(w)
+                                                     for c, w in zip(COLUMNS, widths)]))
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--examples", type=int,
-                        default=int(os.environ.get("PINEYE_FUZZ_EXAMPLES", "10000")))
+    parser.add_argument("--examples", type=int, default=None,
+                        help="inputs in all (default: the full run's 10,000)")
     parser.add_argument("--timeout", type=float, default=120.0, help="per-call timeout, s")
-    parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--json", type=Path, help="also write the counts here")
+    parser.add_argument("-k", dest="select", help="pytest -k expression (a subset of tests)")
     args = parser.parse_args(argv)
+    if args.examples is not None and not 1 <= args.examples <= 10_000_000:
+        parser.error("--examples must be between 1 and 10,000,000")
     with tempfile.TemporaryDirectory() as d:
-        report = Path(d) / "fuzz.json"
-        env = dict(os.environ, PINEYE_FUZZ_EXAMPLES=str(args.examples),
-                   PINEYE_FUZZ_TIMEOUT=str(args.timeout), PINEYE_FUZZ_REPORT=str(report))
+        tally = Path(d) / "tally.json"
+        env = dict(os.environ, PINEYE_FUZZ_TIMEOUT=str(args.timeout),
+                   PINEYE_FUZZ_TALLY=str(tally), PINEYE_FUZZ_FULL="1")
+        if args.examples is not None:
+            env["PINEYE_FUZZ_EXAMPLES"] = str(args.examples)
         env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-        proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                               str(ROOT / "tests" / "test_fuzz.py")], env=env, cwd=ROOT)
-        if not report.exists():
-            print("fuzz_report: the suite wrote no report", file=sys.stderr)
+        command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                   str(ROOT / "tests" / "test_fuzz.py")]
+        if args.select:
+            command += ["-k", args.select]
+        t0 = time.perf_counter()
+        proc = subprocess.run(command, env=env, cwd=ROOT)
+        elapsed = time.perf_counter() - t0
+        if not tally.exists():
+            print("fuzz_report: the suite wrote no counts", file=sys.stderr)
             return 2
-        data = json.loads(report.read_text())
-    figures = data["figures"]
-    print(f"fuzz suite at a budget of {data['budget']} examples:")
-    for k, v in figures.items():
-        print(f"  {k:<13}{v:>8}")
-    by_kind = collections.defaultdict(list)
-    for f in data["failures"]:
-        by_kind[f["kind"]].append(f)
-    for kind, items in by_kind.items():
-        print(f"\n{kind}: first {min(5, len(items))} of {len(items)}")
-        for f in items[:5]:
-            last = f["detail"].strip().splitlines()[-1] if f["detail"] else ""
-            print(f"  {f['call'][:200]}\n    {last[:200]}")
+        data = json.loads(tally.read_text())
+    print(f"\nfuzz suite, budget {data['budget']} inputs, {elapsed:.0f} s "
+          f"(pytest exit status {proc.returncode}; load average "
+          f"{os.getloadavg()[0]:.1f}):\n")
+    print(format_table(data["surfaces"]))
     if args.json:
-        args.json.write_text(json.dumps(data, indent=2) + "\n")
-    bad = figures["crash"] + figures["silent wrong"] + figures["hang"]
-    return 0 if bad == 0 and proc.returncode == 0 else 1
+        from pineye.outputs import write_text
+
+        write_text(args.json, json.dumps(data, indent=2) + "\n", force=True)
+    return proc.returncode
 
 
 if __name__ == "__main__":

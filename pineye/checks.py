@@ -5,9 +5,6 @@ safe reader of a user's input file)."""
 from __future__ import annotations
 
 import math
-import os
-import stat
-from pathlib import Path
 
 import numpy as np
 
@@ -165,62 +162,11 @@ def text(value, what: str, max_len: int = 200) -> str:
 
 
 # ----------------------------------------------------------------------------- input files
+#
+# The input-file rule lives in :mod:`pineye.inputs` (regular files only, size-capped, never
+# blocking); its names are re-exported here for the modules that import them from checks.
 
-MAX_INPUT_FILE_BYTES = 4 * 1024 * 1024  # a patient file is ~10 kB, a clinical table ~5 kB
-
-
-def user_path(value, what: str) -> Path:
-    """A filesystem path from a str or os.PathLike: no NUL byte, not empty, not too long."""
-    if isinstance(value, os.PathLike):
-        value = os.fspath(value)
-    if not isinstance(value, str):
-        raise InputError(f"{what} must be a file path (str or os.PathLike), got "
-                         f"{_describe(value)}")
-    if not value or "\x00" in value or len(value) > 4096:
-        raise InputError(f"{what} must be a non-empty path without NUL bytes, got "
-                         f"{_describe(value)}")
-    return Path(value)
-
-
-def read_user_file(path, what: str = "file", *, max_bytes: int = MAX_INPUT_FILE_BYTES,
-                   error: type[Exception] = InputError) -> str:
-    """The UTF-8 text of a user's input file, refused before reading when it is not a regular
-    file (a directory, /dev/zero, a FIFO, a socket) or is larger than ``max_bytes``.
-
-    The one reader of every file a user names (patients, clinical tables): it never blocks on
-    a FIFO and never reads more than ``max_bytes`` + 1 bytes."""
-    p = user_path(path, what)
-    try:
-        st = os.stat(p)
-    except FileNotFoundError:
-        raise error(f"{what} {p} does not exist") from None
-    except (OSError, ValueError) as exc:
-        raise error(f"{what} {p} cannot be read: {exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise error(f"{what} {p} is not a regular file")
-    if st.st_size > max_bytes:
-        raise error(f"{what} {p} is {st.st_size} bytes, more than the {max_bytes} accepted")
-    try:
-        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-    except OSError as exc:
-        raise error(f"{what} {p} cannot be read: {exc.strerror}") from None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):  # swapped since the stat
-            raise error(f"{what} {p} is not a regular file")
-        with os.fdopen(fd, "rb", closefd=True) as f:
-            fd = None
-            data = f.read(max_bytes + 1)
-    except OSError as exc:
-        raise error(f"{what} {p} cannot be read: {exc.strerror}") from None
-    finally:
-        if fd is not None:
-            os.close(fd)
-    if len(data) > max_bytes:
-        raise error(f"{what} {p} is larger than the {max_bytes} bytes accepted")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise error(f"{what} {p} is not UTF-8 text: {exc}") from None
+from .inputs import MAX_INPUT_FILE_BYTES, read_user_file, user_path  # noqa: E402,F401
 
 
 def rotation(value, what: str = "rotation", tol: float = 1e-6) -> np.ndarray:

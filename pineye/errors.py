@@ -7,6 +7,8 @@ all. The kinds tell a caller what to do without matching message text:
   the value and the valid range; the command line exits with status 2.
 - :class:`PatientFileError`: a patient file that cannot describe a physical eye (an
   :class:`InputError`).
+- :class:`OutputExistsError`: an output file that exists (or is a symlink, a directory, a device
+  or a FIFO) where pineye would write (an :class:`InputError`, and a ``FileExistsError``).
 - :class:`NoSolutionError`: the input is valid but the model has no answer (no force of the
   muscle explains the deviation, no recession within the search range corrects it, no stable
   equilibrium gaze). It carries ``reason``, ``value`` and ``bound`` as attributes; the
@@ -31,6 +33,12 @@ class PatientFileError(InputError):
     """A patient file that cannot describe a physical eye; the message names the problem."""
 
 
+class OutputExistsError(InputError, FileExistsError):
+    """An output path that already exists (and ``force`` was not given), or that is not a
+    regular file pineye may replace (a symlink, a directory, a device, a FIFO); the message
+    names it."""
+
+
 class NoSolutionError(PineyeError):
     """The model has no answer for valid input.
 
@@ -51,4 +59,5 @@ class SolverError(PineyeError, RuntimeError):
     """A numerical solver failed where it should not (a bug or an untested edge)."""
 
 
-__all__ = ["PineyeError", "InputError", "PatientFileError", "NoSolutionError", "SolverError"]
+__all__ = ["PineyeError", "InputError", "PatientFileError", "OutputExistsError", "NoSolutionError",
+           "SolverError"]

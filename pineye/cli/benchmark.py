@@ -617,7 +617,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the gradient-free baseline")
     parser.add_argument("--quick", "--tiny", action="store_true",
                         help="smoke-test sizes: --plans 3 --batch 10 --baseline 1 "
-                        "--skip-sensitivity --skip-cold")
+                        "(unless given) --skip-sensitivity --skip-cold")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--out", type=Path, metavar="FILE", help="also write the output here")
     parser.add_argument("--force", action="store_true", help="overwrite --out")
@@ -628,8 +628,12 @@ BENCH_LIMITS = {"plans": 10_000, "batch": 100_000, "baseline": 100, "cold_repeat
 
 
 def check_options(options) -> None:
-    if options.quick:
-        options.plans, options.batch, options.baseline = 3, 10, 1
+    if options.quick:  # smoke-test sizes, where the size was not given
+        defaults = argparse.ArgumentParser()
+        add_arguments(defaults)
+        for name, small in (("plans", 3), ("batch", 10), ("baseline", 1)):
+            if getattr(options, name) == defaults.get_default(name):
+                setattr(options, name, small)
         options.skip_sensitivity = options.skip_cold = True
     from ..checks import count, number, user_path
     from ..outputs import check_outputs

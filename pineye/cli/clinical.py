@@ -182,7 +182,7 @@ def cmd_hess(args) -> str:
     from ..clinical.ninegaze import require_finite
     from ..clinical.hess import hess_chart, plot_hess
 
-    from ..outputs import check_outputs, writing
+    from ..outputs import check_outputs, write_text, writing
 
     kwargs = _procedure_kwargs(args)
     names = HESS_FILES if args.procedure != "none" else (HESS_FILES[0], HESS_FILES[2])
@@ -196,7 +196,7 @@ def cmd_hess(args) -> str:
         plot_hess(chart, tmp[names[0]], ("preop",))
         if chart.has_postop():
             plot_hess(chart, tmp[HESS_FILES[1]], ("postop",))
-        tmp[names[-1]].write_text(text + "\n", encoding="utf-8")
+        write_text(tmp[names[-1]], text + "\n")
     paths = [args.out / n for n in names]
     return text if args.json else format_hess(chart, paths)
 

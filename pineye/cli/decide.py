@@ -48,8 +48,10 @@ def prepare(args) -> None:
     measurement gives --deviation (and its direction must agree with --exo/--eso)."""
     if getattr(args, "plot", None) is not None and not getattr(args, "uncertainty", False):
         raise InputError("--plot draws the --uncertainty probabilities; give --uncertainty too")
-    if getattr(args, "plot", None) is not None and args.plot.exists():
-        raise InputError(f"--plot {args.plot} exists; remove it or choose another file")
+    if getattr(args, "plot", None) is not None:  # the output rule, before any work
+        from ..outputs import check_output_file
+
+        check_output_file(args.plot, getattr(args, "force", False), "--plot")
     if getattr(args, "uncertainty", False) and (getattr(args, "share", None) is not None
                                                 or getattr(args, "fellow_patient", None)
                                                 is not None):
@@ -129,7 +131,7 @@ def decision_outputs(args, plan) -> tuple[dict, str]:
             out["uncertainty"]["note"] = why
             text += f"\n    note: {why}"
         if args.plot is not None:
-            plot_uncertainty(u, args.plot)
+            plot_uncertainty(u, args.plot, getattr(args, "force", False))
             out["uncertainty"]["plot"] = str(args.plot)
             text += f"\n    wrote {args.plot}"
     return out, text

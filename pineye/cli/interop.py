@@ -12,9 +12,10 @@ def cmd_export(args) -> str:
     from ..model.patient import DEFAULT_PATIENT_FILE, load_patient
     from ..interop.opensim import export_osim
 
+    from ..outputs import check_output_file
+
     src = args.patient or DEFAULT_PATIENT_FILE
-    if args.osim.exists() and not args.force:
-        raise FileExistsError(f"{args.osim} already exists; pass --force to overwrite it")
+    check_output_file(args.osim, args.force, "--osim")  # the output rule, before any work
     pm = load_patient(src, pulleys="fixed")
     if args.activations == "healthy":
         from ..surgery.planning import healthy_activations
@@ -22,7 +23,7 @@ def cmd_export(args) -> str:
         a = np.asarray(healthy_activations(pm).activations)
     else:
         a = np.zeros(6)
-    export_osim(pm, args.osim, activations=a)
+    export_osim(pm, args.osim, activations=a, force=args.force)
     return (f"wrote {args.osim}: OpenSim 4.x model of {src} (fixed pulleys, straight paths, "
             f"Millard2012 muscles, UPAT tissue law per coordinate); default activations "
             f"{args.activations}: " + ", ".join(f"{x:.4f}" for x in a))

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model.patient import MUSCLES, PULLEYS, RECTI, PatientModel
+from ..model.patient import MUSCLES, PULLEYS, RECTI, PatientModel, PatientSpec
 from ..model.plant import muscle_state, net_torque
 from ..model.rotations import exp_so3
 from ..errors import InputError
@@ -106,14 +106,34 @@ def arcs_of_contact_mm(patient) -> dict:
     return {m: float(arcs[MUSCLES.index(m)]) * 1e3 for m in RECTI}
 
 
-def describe_patient(pm: PatientModel, pulleys: str = "active") -> dict:
+def _patient_model(patient) -> PatientModel:
+    """A PatientModel from what the API accepts as a patient: a PatientModel, None (the
+    bundled eye), a patient file path (str or os.PathLike) or a PatientSpec."""
+    import os
+
+    from ..model.patient import load_patient, load_patient_text, to_urdf
+
+    if isinstance(patient, PatientModel):
+        return patient
+    if patient is None or isinstance(patient, (str, os.PathLike)):
+        return load_patient(patient)
+    if isinstance(patient, PatientSpec):
+        return load_patient_text(to_urdf(patient), where=f"patient spec {patient.name!r}")
+    raise InputError("describe_patient needs a PatientModel, a PatientSpec, a patient file "
+                     f"path or None (the bundled eye), got {type(patient).__name__}")
+
+
+def describe_patient(pm: PatientModel | PatientSpec | str | None = None,
+                     pulleys: str = "active") -> dict:
     """The numbers ``pineye describe`` prints, SI units unless a key says otherwise.
 
-    ``pm`` is loaded with active pulleys; ``pulleys="fixed"`` describes its fixed variant.
+    ``pm``: a PatientModel loaded with active pulleys, a PatientSpec, a patient file path or
+    None (the bundled eye); ``pulleys="fixed"`` describes its fixed variant.
     """
+    pm = _patient_model(pm)
     if pm.pulleys != "active":
         raise InputError("describe_patient needs the patient loaded with active pulleys")
-    if pulleys not in PULLEYS:
+    if not isinstance(pulleys, str) or pulleys not in PULLEYS:
         raise InputError(f"pulleys must be 'active' or 'fixed', got {pulleys!r}")
     p = pm.patient if pulleys == "active" else pm.patient.with_fixed_pulleys()
     s = _state(jnp.eye(3), jnp.zeros(6), p)

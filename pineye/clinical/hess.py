@@ -198,7 +198,7 @@ def hess_figure(chart: HessChart, stages=None):
 
     stages = (STAGES if chart.has_postop() else ("preop",)) if stages is None else tuple(stages)
     for st in stages:
-        if st not in STAGES:
+        if not isinstance(st, str) or st not in STAGES:
             raise InputError(f"unknown chart stage {st!r} (preop, postop)")
         if st == "postop" and not chart.has_postop():
             raise InputError("the chart has no post-operative positions")
@@ -246,8 +246,12 @@ def hess_figure(chart: HessChart, stages=None):
     return fig
 
 
-def plot_hess(chart: HessChart, path, stages=None, *, dpi: int = 120) -> Path:
-    """Write :func:`hess_figure` as an image (format from the file name, e.g. PNG)."""
-    path = Path(path)
-    hess_figure(chart, stages).savefig(path, dpi=dpi)
-    return path
+def plot_hess(chart: HessChart, path, stages=None, *, dpi: int = 120,
+              force: bool = False) -> Path:
+    """Write :func:`hess_figure` as an image (format from the file name, e.g. PNG), by the
+    output rule (:func:`pineye.outputs.save_figure`: atomic, no overwrite without ``force``)."""
+    from ..checks import count
+    from ..outputs import save_figure
+
+    return save_figure(hess_figure(chart, stages), path, force, "Hess chart",
+                       dpi=count(dpi, "dpi", 10, 1200))

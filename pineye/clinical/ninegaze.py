@@ -155,6 +155,10 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
             raise InputError("the uncertainty band of a bilateral recession draws both eyes "
                              "alike (half the deviation angle each, the fellow the mirror "
                              "image): drop share and fellow_patient")
+    if procedure == "none" and (recession_mm is not None or procedure_kwargs):
+        given = (["recession_mm"] if recession_mm is not None else []) + sorted(procedure_kwargs)
+        raise InputError(f"procedure 'none' charts the pre-operative field only: "
+                         f"{', '.join(given)} would be ignored; give a procedure or drop them")
     if procedure == "none":
         case = unilateral_case(deviation_pd, kind, muscle=muscle, patient=patient,
                                pulleys=pulleys, alpha=alpha, tone=tone, solver=solver,
@@ -188,6 +192,31 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
 # ----------------------------------------------------------------------------- reports
 
 
+def _plan_arguments(params: dict, patient) -> dict:
+    """The dict of :func:`pineye.planning.plan` arguments given to incomitance_report,
+    checked against plan()'s signature (an unknown, missing or repeated one is named as the
+    dict's, not as plan()'s)."""
+    import inspect
+
+    params = dict(params)
+    if patient is not None:
+        if "patient" in params:
+            raise InputError("incomitance_report: patient given twice (in the dict of plan "
+                             "arguments and as patient=)")
+        params["patient"] = patient
+    bad = [k for k in params if not isinstance(k, str)]
+    if bad:
+        raise InputError(f"incomitance_report: the plan arguments' keys must be names, got "
+                         f"{bad[0]!r}")
+    try:
+        inspect.signature(plan).bind(**params)
+    except TypeError as exc:
+        known = ", ".join(inspect.signature(plan).parameters)
+        raise InputError(f"incomitance_report: the dict of plan arguments does not fit plan() "
+                         f"({exc}); plan() takes {known}") from None
+    return params
+
+
 def incomitance_report(plan_or_params, *, lateral_deg: float = DEFAULT_LATERAL_DEG,
                        patient=None) -> IncomitanceReport:
     """Lateral incomitance of a plan, before and after its surgery.
@@ -197,8 +226,9 @@ def incomitance_report(plan_or_params, *, lateral_deg: float = DEFAULT_LATERAL_D
     :class:`pineye.procedures.ProcedurePlan`, or a dict of :func:`pineye.planning.plan`
     arguments (``deviation_pd``, ``kind``, ...), which is planned first.
     """
+    nine_gaze_positions(lateral_deg, None)  # the report's own argument, first
     if isinstance(plan_or_params, dict):
-        plan_or_params = plan(**plan_or_params, **({} if patient is None else {"patient": patient}))
+        plan_or_params = plan(**_plan_arguments(plan_or_params, patient))
     if isinstance(plan_or_params, ProcedurePlan):
         return incomitance_for(plan_or_params.case, plan_or_params.operations_performed(),
                                plan_or_params.description, lateral_deg)

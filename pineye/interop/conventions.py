@@ -74,7 +74,7 @@ SIDE_PREFIX = {"right": "r_", "left": "l_"}
 
 
 def _side_sign(side: str) -> float:
-    if side not in COORDINATES:
+    if not isinstance(side, str) or side not in COORDINATES:
         raise ValueError(f"eye side must be 'right' or 'left', got {side!r}")
     return 1.0 if side == "right" else -1.0
 

@@ -57,6 +57,7 @@ the oracle tests) does.
 from __future__ import annotations
 
 import math
+import os
 import re
 import xml.etree.ElementTree as ET
 from importlib import resources
@@ -65,7 +66,7 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
-from ..errors import InputError, PatientFileError
+from ..errors import InputError, PatientFileError, PineyeError
 from ..model.forcelaw import force_law_name
 from ..model.paths import paths_name
 from ..model.patient import (
@@ -147,6 +148,85 @@ def _v(x) -> str:
     return " ".join(repr(float(c)) for c in np.asarray(x, dtype=float).ravel())
 
 
+# ----------------------------------------------------------------------------- file boundary
+#
+# The input and output rules (pineye.inputs, pineye.outputs) and the argument checks of the
+# public functions, kept apart from what is exported or imported.
+
+
+def _export_arguments(source, path, force, activations, name, damping, wrapping):
+    """Check export_osim's arguments before any work: (activations, name, damping, wrapping,
+    output path or None)."""
+    from ..checks import optional_number, text, vector
+    from ..outputs import check_output_file
+
+    if not isinstance(source, (str, os.PathLike, PatientModel, Patient)):
+        raise InputError("export_osim needs a PatientModel, a Patient or a patient file path, "
+                         f"got {type(source).__name__}")
+    if not isinstance(force, bool):
+        raise InputError(f"force must be True or False, got {force!r}")
+    if wrapping is not None and not isinstance(wrapping, (bool, np.bool_)):
+        raise InputError(f"wrapping must be True, False or None, got {wrapping!r}")
+    a = (np.zeros(6) if activations is None
+         else vector(activations, "activations", 6, lo=0.0, hi=1.0, names=MUSCLES))
+    name = None if name is None else text(name, "model name", 200)
+    damping = optional_number(damping, "tissue damping (N·m·s/rad)", 0.0, 1e3) or 0.0
+    out = None if path is None else check_output_file(path, force, "OpenSim model file")
+    return a, name, damping, wrapping, out
+
+
+def _write_output(path, text: str, force: bool) -> None:
+    from ..outputs import write_text
+
+    write_text(path, text, force, "OpenSim model file")
+
+
+def _read_osim(source, what: str = "OpenSim model") -> tuple[str, str]:
+    """(where, text) of an .osim given as a path or as XML text, by the input rule."""
+    from ..inputs import read_user_file
+
+    if isinstance(source, os.PathLike) or (isinstance(source, str)
+                                           and not source.lstrip().startswith("<")):
+        return f"{what} {os.fspath(source)}", read_user_file(source, what,
+                                                             error=PatientFileError)
+    if isinstance(source, str):
+        return what, source
+    raise InputError(f"{what} must be a .osim path or its XML text, got "
+                     f"{type(source).__name__}")
+
+
+def _file_content(fn):
+    """Decorator of the importer: a value of the file that Python cannot read as what it must
+    be (``float('abc')``, a missing element's None, an out-of-range index) is the file's
+    problem, raised as a :class:`PatientFileError` naming it, never a foreign exception."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except PineyeError:
+            raise
+        except (ValueError, TypeError, KeyError, IndexError, OverflowError,
+                ZeroDivisionError, AttributeError) as exc:
+            raise PatientFileError(f"OpenSim model: a value cannot be read ({exc})") from None
+
+    return wrapper
+
+
+def _import_arguments(side, name, active_pulleys, out, force):
+    from ..checks import choice, text
+    from ..outputs import check_output_file
+
+    choice(side, "side", tuple(BODY))
+    if name is not None:
+        text(name, "patient name", 200)
+    for flag, value in (("active_pulleys", active_pulleys), ("force", force)):
+        if not isinstance(value, (bool, np.bool_)):
+            raise InputError(f"{flag} must be True or False, got {value!r}")
+    return None if out is None else check_output_file(out, force, "patient file")
+
+
 def _resolve(source):
     """(name, side, Patient pytree, note on the pulleys) of what export_osim was given."""
     if isinstance(source, (str, Path)):
@@ -164,7 +244,7 @@ def _resolve(source):
 
 def export_osim(source, path: str | Path | None = None, *, activations=None,
                 name: str | None = None, tissue_damping_nms_per_rad: float = 0.0,
-                wrapping: bool | None = None) -> str:
+                wrapping: bool | None = None, force: bool = False) -> str:
     """Write an OpenSim 4.x model of a pineye patient; return its XML text.
 
     source: a :class:`~pineye.patient.PatientModel`, a patient file path, or a
@@ -174,8 +254,11 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
     -c·qdot (N·m·s/rad) on each coordinate for users who simulate dynamics (UPAT uses
     0.002; pineye is static and does not); wrapping: the paths wrap the globe (default: when
     the patient's paths are wrapped, :mod:`pineye.model.paths`). See the module docstring
-    for what is exported.
+    for what is exported. The file is written by the output rule (:mod:`pineye.outputs`):
+    atomically, never through a symlink, never over an existing file without ``force``.
     """
+    activations, name, tissue_damping_nms_per_rad, wrapping, path = _export_arguments(
+        source, path, force, activations, name, tissue_damping_nms_per_rad, wrapping)
     eye_name, side, p, pulley_mode = _resolve(source)
     wrap = paths_name(p) == "wrapped" if wrapping is None else bool(wrapping)
     name = name or eye_name
@@ -326,7 +409,7 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
     L.append("</OpenSimDocument>")
     text = "\n".join(L) + "\n"
     if path is not None:
-        Path(path).write_text(text, encoding="utf-8")
+        _write_output(path, text, force)
     return text
 
 
@@ -343,8 +426,7 @@ def load_opensim_model(text_or_path):
     import os
     import tempfile
 
-    p = Path(str(text_or_path)) if not str(text_or_path).lstrip().startswith("<") else None
-    text = p.read_text(encoding="utf-8") if p is not None else str(text_or_path)
+    _, text = _read_osim(text_or_path)
     fd, tmp = tempfile.mkstemp(suffix=".osim")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
@@ -419,6 +501,7 @@ def _muscle_key(name: str, prefix: str) -> str | None:
     return bare if bare in MUSCLES else None
 
 
+@_file_content
 def import_osim(source, out: str | Path | None = None, *, side: str = "right",
                 name: str | None = None, active_pulleys: bool = False,
                 force: bool = False) -> str:
@@ -430,20 +513,11 @@ def import_osim(source, out: str | Path | None = None, *, side: str = "right",
     The text is validated by pineye's loader before it is returned.
     Raises :class:`pineye.errors.PatientFileError` naming what cannot be carried over.
     """
-    if side not in BODY:
-        raise InputError(f"side must be 'right' or 'left', got {side!r}")
-    if isinstance(source, Path) or (isinstance(source, str) and not source.lstrip().startswith("<")):
-        where = f"OpenSim model {source}"
-        try:
-            text = Path(source).read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise PatientFileError(f"{where} cannot be read: {exc}") from None
-    else:
-        where, text = "OpenSim model", source
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise PatientFileError(f"{where} is not well-formed XML: {exc}") from None
+    from ..inputs import parse_xml
+
+    out = _import_arguments(side, name, active_pulleys, out, force)
+    where, text = _read_osim(source)
+    root = parse_xml(text, where, error=PatientFileError)
     model = root.find("Model") if root.tag == "OpenSimDocument" else None
     if model is None:
         raise PatientFileError(f"{where}: no <OpenSimDocument><Model> (not an .osim file)")
@@ -628,8 +702,7 @@ def import_osim(source, out: str | Path | None = None, *, side: str = "right",
     urdf = to_urdf(spec)
     load_patient_text(urdf, where=f"patient imported from {where}")  # validate
     if out is not None:
-        out = Path(out)
-        if out.exists() and not force:
-            raise FileExistsError(f"{out} already exists; pass force=True (--force) to overwrite it")
-        out.write_text(urdf, encoding="utf-8")
+        from ..outputs import write_text
+
+        write_text(out, urdf, force, "patient file")
     return urdf

@@ -72,7 +72,9 @@ def tabulate(path: str | Path) -> None:
                     raise RuntimeError(f"{name} curve is {v} at its end l = {l}, not 0")
                 v = 0.0
             lines.append(f"{name},{l:.3f},{v:.12g}")
-    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    from ..outputs import write_text
+
+    write_text(path, "\n".join(lines) + "\n", force=True)  # a maintainer's regeneration
 
 
 def curve_errors(curves, lo=0.55, hi=1.8, n=2501) -> dict:

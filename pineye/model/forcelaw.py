@@ -66,7 +66,7 @@ class ForceLaw:
 
 
 def check_force_law(name) -> str:
-    if name not in FORCE_LAWS:
+    if not isinstance(name, str) or name not in FORCE_LAWS:
         raise InputError(f"force law must be one of {', '.join(FORCE_LAWS)}, got {name!r}")
     return name
 

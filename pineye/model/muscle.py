@@ -121,7 +121,12 @@ def load_curves(path: str | Path | None = None) -> ForceLengthCurves:
     The active curve must start and end at zero force (it is clamped there); the passive
     curve must start at zero (clamped) and is extended linearly beyond its last knot.
     """
-    text = bundled_text(DEFAULT_CURVES_FILE) if path is None else Path(path).read_text()
+    if path is None:
+        text = bundled_text(DEFAULT_CURVES_FILE)
+    else:
+        from ..inputs import read_user_file
+
+        text = read_user_file(path, "force-length file")
     knots: dict[str, list[tuple[float, float]]] = {"active": [], "passive": []}
     for row in commented_csv_rows(text):
         name = row["curve"].strip()

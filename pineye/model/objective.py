@@ -75,7 +75,7 @@ class ActivationObjective:
 
 
 def check_objective(name) -> str:
-    if name not in OBJECTIVES:
+    if not isinstance(name, str) or name not in OBJECTIVES:
         raise InputError(f"activation objective must be one of {', '.join(OBJECTIVES)}, "
                          f"got {name!r}")
     return name

@@ -37,7 +37,7 @@ DEFAULT_PATHS = "straight"
 
 
 def check_paths(name) -> str:
-    if name not in PATHS:
+    if not isinstance(name, str) or name not in PATHS:
         raise InputError(f"paths must be one of {', '.join(PATHS)}, got {name!r}")
     return name
 

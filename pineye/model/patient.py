@@ -218,10 +218,9 @@ def _fixed_link_offsets(root: ET.Element) -> dict[str, np.ndarray]:
 
 def parse_patient_xml(text: str, where: str = "patient file") -> PatientSpec:
     """Read and validate the pineye content of a patient URDF (no Pinocchio yet)."""
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise PatientFileError(f"{where} is not well-formed XML: {exc}") from None
+    from ..inputs import parse_xml
+
+    root = parse_xml(text, where, error=PatientFileError)  # no DTD, no entities
     if root.tag != "robot":
         raise PatientFileError(f"{where}: the root element must be <robot>, got <{root.tag}>")
     if root.find("link[@name='globe']") is None:
@@ -434,13 +433,25 @@ def _check_physical(patient: Patient, where: str) -> None:
 PULLEYS = ("active", "fixed")  # pulleys that follow the gaze (Kono, Clark & Demer 2002) or held at primary
 
 
+def _check_load_options(pulleys, curves, force_law, paths) -> None:
+    """The loader's options checked at its boundary (InputError naming the one given)."""
+    from ..checks import choice
+    from .forcelaw import check_force_law
+
+    choice(pulleys, "pulleys", PULLEYS)
+    if curves is not None and not isinstance(curves, ForceLengthCurves):
+        raise InputError("curves must be ForceLengthCurves (pineye.model.muscle.load_curves) "
+                         f"or None, got {type(curves).__name__}")
+    check_force_law(force_law)
+    check_paths(paths)
+
+
 def load_patient_text(text: str, *, where: str = "patient file", path: Path | None = None,
                       pulleys: str = "active", curves: ForceLengthCurves | None = None,
                       force_law: str = DEFAULT_FORCE_LAW, paths: str = DEFAULT_PATHS
                       ) -> PatientModel:
     """Validate a patient URDF given as text and build its model and pytree."""
-    if pulleys not in PULLEYS:
-        raise InputError(f"pulleys must be 'active' or 'fixed', got {pulleys!r}")
+    _check_load_options(pulleys, curves, force_law, paths)
     spec = parse_patient_xml(text, where)
     offsets = _check_geometry(spec, where)
     try:
@@ -464,6 +475,7 @@ def load_patient(path: str | Path | None = None, *, pulleys: str = "active",
     "wrapped" (:mod:`pineye.model.paths`)."""
     from ..checks import read_user_file, user_path
 
+    _check_load_options(pulleys, curves, force_law, paths)  # before the file is read
     path = user_path(path, "patient file") if path is not None else DEFAULT_PATIENT_FILE
     text = read_user_file(path, "patient file", error=PatientFileError)
     return load_patient_text(text, where=f"patient file {path}", path=path, pulleys=pulleys,

@@ -57,13 +57,13 @@ def load_parameters(path=None) -> tuple[SensitivityParameter, ...]:
         text = resources.files("pineye.data").joinpath(PARAMETER_FILE).read_text()
         where = f"bundled {PARAMETER_FILE}"
     else:
-        from pathlib import Path
+        from ..inputs import read_user_file
 
-        text, where = Path(path).read_text(encoding="utf-8"), str(path)
+        text, where = read_user_file(path, "sensitivity parameter file"), str(path)
     out = []
     for raw in commented_csv_rows(text):
         name = (raw.get("name") or "").strip()
-        if name not in PARAMETER_NAMES:
+        if not isinstance(name, str) or name not in PARAMETER_NAMES:
             raise InputError(f"{where}: unknown sensitivity parameter {name!r}; known: "
                              f"{', '.join(PARAMETER_NAMES)}")
         try:
@@ -117,7 +117,7 @@ def perturbed_patient(patient: Patient, deltas, operated_mask, antagonist_mask) 
 def perturbed(patient: Patient, parameter: SensitivityParameter, sign: int,
               kind: str = "exo") -> Patient:
     """The patient with one parameter at ``sign`` (-1 or +1) SD and the others nominal."""
-    if kind not in OPERATED:
+    if not isinstance(kind, str) or kind not in OPERATED:
         raise InputError(f"kind must be 'exo' or 'eso', got {kind!r}")
     if parameter.name not in PARAMETER_NAMES:
         raise InputError(f"unknown sensitivity parameter {parameter.name!r}")

@@ -9,7 +9,10 @@ patient file, the virtual cohorts' and the sensitivity study's on perturbed pytr
   globe over the +-30 deg field of the Hess chart (10 deg grid): by ``ORBIT_CLEARANCE_M`` in
   primary gaze, not reached in eccentric gaze (an ellipsoid, or a globe turning about a point
   off its centre, sweeps the orbit as it turns);
-- positive, finite maximal forces, tendon slack and optimal fibre lengths; a non-negative
+- every muscle path's segments (origin -> pulley -> insertion) at least ``MIN_SEGMENT_M``
+  long (a pulley at its origin or on its insertion leaves the line of pull undefined);
+- maximal forces in ``F_MAX_RANGE_N``, tendon slack lengths in ``TENDON_SLACK_RANGE_M`` and
+  optimal fibre lengths in ``FIBRE_LENGTH_RANGE_M`` (finite, positive, human); a non-negative
   passive scale;
 - every muscle's primary-gaze fibre length inside its force-length curves.
 
@@ -56,6 +59,20 @@ def _fick_matrix(h_deg: float, v_deg: float) -> np.ndarray:
 CLEARANCE_ROTATIONS = np.stack([_fick_matrix(h, v) for h, v in CLEARANCE_GAZES_DEG], axis=0)
 
 MUSCLE_NAMES = ("LR", "MR", "SR", "IR", "SO", "IO")
+
+# Anatomical ranges of the muscle parameters (SI). Maximal isometric forces of human
+# extraocular muscles are 0.5-1.6 N (UPAT v4: SO 0.60, IO 0.56, recti 1.18-1.57 N; Collins
+# et al. 1981 measured rectus tensions of about 100 g-force): the range admits a muscle at a
+# fiftieth of the weakest (a near-total palsy) up to ten times the strongest.
+F_MAX_RANGE_N = (0.01, 16.0)
+# Tendon lengths: recti 3.7-8.8 mm (Apt, Trans Am Ophthalmol Soc 1980), the SO's reflected
+# tendon ~26 mm, the IO's ~1-2 mm (Sevel 1986): from a third of the shortest to twice the
+# longest.
+TENDON_SLACK_RANGE_M = (0.5e-3, 60e-3)
+# Fibre lengths of the recti and obliques are ~35-50 mm (UPAT v4: 39.6-49.0 mm).
+FIBRE_LENGTH_RANGE_M = (10e-3, 100e-3)
+# The shortest segment of a muscle path (origin -> pulley, pulley -> insertion).
+MIN_SEGMENT_M = 1e-3
 INSERTION_ON_SCLERA_M = 1e-3 * INSERTION_TOLERANCE_M  # a pytree's insertions are on the sclera
 
 
@@ -123,12 +140,24 @@ def physical_problems(patients) -> list:
         flag(np.any(reached, axis=1), lambda i, reached=reached, label=label:
              f"the globe reaches the {MUSCLE_NAMES[int(np.argmax(reached[i]))]} {label} in "
              "the +-30 deg field of gaze")
-    for what, arr in (("maximal force", patients.f_max),
-                      ("tendon slack length", patients.tendon_slack_length),
-                      ("optimal fibre length", patients.optimal_fibre_length)):
+    for what, a_pts, b_pts in (("origin -> pulley", org, pul), ("pulley -> insertion", pul, ins)):
+        short = ~(np.linalg.norm(b_pts - a_pts, axis=-1) >= MIN_SEGMENT_M)
+        flag(np.any(short, axis=1), lambda i, short=short, what=what:
+             f"the {MUSCLE_NAMES[int(np.argmax(short[i]))]} path segment {what} is shorter "
+             f"than {MIN_SEGMENT_M * 1e3:g} mm (its line of pull is undefined)")
+    for what, arr, (lo_, hi_), unit, scale in (
+            ("maximal force", patients.f_max, F_MAX_RANGE_N, "N", 1.0),
+            ("tendon slack length", patients.tendon_slack_length, TENDON_SLACK_RANGE_M, "mm",
+             1e3),
+            ("optimal fibre length", patients.optimal_fibre_length, FIBRE_LENGTH_RANGE_M, "mm",
+             1e3)):
         a = rows(arr, (6,))
-        flag(~np.all(np.isfinite(a) & (a > 0), axis=1),
-             lambda i, what=what: f"a {what} is not a positive number")
+        bad = ~((a >= lo_) & (a <= hi_))
+        flag(np.any(bad, axis=1), lambda i, what=what, a=a, bad=bad, lo_=lo_, hi_=hi_,
+             unit=unit, scale=scale:
+             f"the {MUSCLE_NAMES[int(np.argmax(bad[i]))]} {what} "
+             f"{a[i][int(np.argmax(bad[i]))] * scale:.4g} {unit} is outside the human range "
+             f"{lo_ * scale:g}-{hi_ * scale:g} {unit}")
     flag(~(rows(patients.passive_scale, ()) >= 0), lambda i: "the passive force scale is negative")
     path = np.linalg.norm(pul - org, axis=2) + np.linalg.norm(ins - pul, axis=2)
     l_norm = ((path - rows(patients.tendon_slack_length, (6,)))

@@ -510,9 +510,9 @@ def myopic_anatomy() -> dict:
 
 
 def _check_choice(value, allowed, what):
-    if value not in allowed:
-        raise InputError(f"{what} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
-    return value
+    from ..checks import choice
+
+    return choice(value, what, tuple(allowed))  # a str among them (an array is refused)
 
 
 def _check_insertion_arcs(insertion_mm) -> dict[str, float]:
@@ -525,7 +525,10 @@ def _check_insertion_arcs(insertion_mm) -> dict[str, float]:
     lo, hi = INSERTION_ARC_RANGE_MM
     out = {}
     for name, value in insertion_mm.items():
-        key = str(name).upper()
+        if not isinstance(name, str):
+            raise InputError(f"insertion_mm: muscle names are strings (LR, MR, SR, IR), got "
+                             f"{name!r}")
+        key = name.strip().upper()
         if key not in ("LR", "MR", "SR", "IR"):
             raise InputError(f"insertion_mm: {name!r} is not a rectus muscle (LR, MR, SR, IR); "
                              "oblique insertions are not measured from the limbus")
@@ -549,20 +552,18 @@ def _check_pulley_offsets(pulley_offsets_mm) -> dict[str, np.ndarray]:
     names = [m.name for m in reference_muscles()]
     out = {}
     for name, value in pulley_offsets_mm.items():
-        key = str(name).upper()
+        if not isinstance(name, str):
+            raise InputError(f"pulley_offsets_mm: muscle names are strings, got {name!r}")
+        key = name.strip().upper()
         if key not in names:
             raise InputError(f"pulley_offsets_mm: unknown muscle {name!r}; muscles are "
                              f"{', '.join(names)}")
         if key in out:
             raise InputError(f"pulley_offsets_mm: {key} given twice")
-        try:
-            v = np.array([float(c) for c in value], dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"pulley_offsets_mm[{key}] must be three numbers (dx, dy, dz) in "
-                             f"mm, got {value!r}") from None
-        if v.shape != (3,) or not np.all(np.isfinite(v)):
-            raise InputError(f"pulley_offsets_mm[{key}] must be three finite numbers (dx, dy, "
-                             f"dz) in mm, got {value!r}")
+        from ..checks import vector
+
+        # vector() refuses a string ("123" is not (1, 2, 3)), a dict, a ragged or NaN value
+        v = vector(value, f"pulley_offsets_mm[{key}] (dx, dy, dz mm)", 3, unit="mm")
         if np.linalg.norm(v) > PULLEY_OFFSET_MAX_MM:
             raise InputError(f"pulley_offsets_mm[{key}] moves the pulley "
                              f"{np.linalg.norm(v):.1f} mm: more than {PULLEY_OFFSET_MAX_MM:g} mm "
@@ -670,7 +671,7 @@ def generate_patient(refraction_d: float = 0.0, *, semi_axes_m=None, semi_axes_m
     if name is None:
         name = _default_name(refraction, semi_axes_m is not None or semi_axes_mm is not None,
                              None if axial_length_mm is None else float(axial_length_mm))
-    if not isinstance(name, str) or len(name) > 100 or not _NAME_RE.match(name):
+    if not isinstance(name, str) or len(name) > 100 or not _NAME_RE.fullmatch(name):
         raise InputError(f"name must be letters, digits and _ . + - only, got {name!r}")
 
     carried = carry_insertions([m.insertion for m in base.muscles], old, new, insertions)

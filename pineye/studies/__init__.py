@@ -14,6 +14,7 @@ This module holds what the studies share: the shipped eye models and the output 
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,8 +119,9 @@ def check_finite(value, what: str) -> float:
     return v
 
 
-def write_csv(path: Path, fieldnames, rows, *, comments=()) -> Path:
-    """Write dict rows as CSV. None -> empty cell; a non-finite float raises ValueError.
+def write_csv(path: Path, fieldnames, rows, *, comments=(), force: bool = False) -> Path:
+    """Write dict rows as CSV by the output rule (:func:`pineye.outputs.write_text`). None ->
+    empty cell; a non-finite float raises InputError.
 
     ``comments``: lines written first, each prefixed with '# ' (provenance)."""
     clean = []
@@ -136,13 +138,15 @@ def write_csv(path: Path, fieldnames, rows, *, comments=()) -> Path:
             else:
                 out[k] = v
         clean.append(out)
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        for line in comments:
-            f.write(f"# {line}\n")
-        w = csv.DictWriter(f, fieldnames=list(fieldnames), lineterminator="\n")
-        w.writeheader()
-        w.writerows(clean)
-    return path
+    buf = io.StringIO()
+    for line in comments:
+        buf.write(f"# {line}\n")
+    w = csv.DictWriter(buf, fieldnames=list(fieldnames), lineterminator="\n")
+    w.writeheader()
+    w.writerows(clean)
+    from ..outputs import write_text
+
+    return write_text(path, buf.getvalue(), force)
 
 
 def add_model_arguments(parser) -> None:

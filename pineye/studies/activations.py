@@ -67,6 +67,7 @@ from ..model.plant import activation_torque_map, muscle_state
 from ..model.rotations import fick_from_rotation, rotation_from_fick
 from ..units import GRAMS_FORCE_N, NMM_PER_NM
 from ..errors import InputError, SolverError
+from ..outputs import save_figure
 
 DEFAULT_STEP_DEG = 5.0
 DEFAULT_LIMIT_DEG = 30.0
@@ -561,10 +562,10 @@ def _write_outputs(result: dict, paths: dict) -> list[Path]:
                                  title=(f"{Path(result['patient']).name}: proxsuite, "
                                         f"alpha {a:g} (N·mm)², "
                                         f"tone {t:g}, {result['rotations']} rotations"))
-            fig.savefig(paths[map_file_name(a, t)], dpi=90)
+            save_figure(fig, paths[map_file_name(a, t)], dpi=90)
             written.append(paths[map_file_name(a, t)])
     fig = rectus_figure(rect, result["measured"])
-    fig.savefig(paths[RECTUS_PNG], dpi=90)
+    save_figure(fig, paths[RECTUS_PNG], dpi=90)
     written.append(paths[RECTUS_PNG])
     written.append(paths[SUMMARY_JSON])
     return written
@@ -581,7 +582,9 @@ def _write_summary(result: dict, path: Path) -> None:
         text = json.dumps(summary, indent=2, allow_nan=False, default=list)
     except ValueError as exc:
         raise InputError(f"the activation study summary holds a non-finite number: {exc}") from None
-    path.write_text(text + "\n", encoding="utf-8")
+    from ..outputs import write_text
+
+    write_text(path, text + "\n")
 
 
 def heatmap_figure(axis_deg, activations, forces_g, title: str = ""):

@@ -123,7 +123,11 @@ class AssumptionsResult:
 def _check_pds(pds):
     from ..surgery.planning import MAX_DEVIATION_PD
 
-    out = tuple(sorted({float(p) for p in pds}))
+    from ..checks import number
+
+    if isinstance(pds, (str, bytes)) or not hasattr(pds, "__iter__"):
+        raise InputError(f"deviations must be a list of PD, got {pds!r}")
+    out = tuple(sorted({number(p, "deviation (PD)") for p in pds}))
     if not out:
         raise InputError("no deviations given")
     for p in out:
@@ -148,11 +152,16 @@ def run_assumptions_study(out_dir=None, *, pds=DEFAULT_PDS, refractions=DEFAULT_
     from ..model import variants
     from ..surgery import planning
 
-    if wrapping not in WRAPPINGS:
+    if not isinstance(wrapping, str) or wrapping not in WRAPPINGS:
         raise InputError(f"wrapping must be one of {', '.join(map(repr, WRAPPINGS))}, "
                          f"got {wrapping!r}")
     pds = _check_pds(pds)
-    refractions = tuple(number(r, "refraction (D)", -30.0, 10.0) for r in refractions)
+    from ..model.variants import REFRACTION_RANGE_D  # the globe growth law's range
+
+    if isinstance(refractions, (str, bytes)) or not hasattr(refractions, "__iter__"):
+        raise InputError(f"refractions must be a list of dioptres, got {refractions!r}")
+    refractions = tuple(number(r, "refraction (D)", *REFRACTION_RANGE_D, unit="D")
+                        for r in refractions)
     if not refractions or any(r >= 0 for r in refractions):
         raise InputError("refractions must be myopic (negative dioptres)")
     for kind in kinds:

@@ -139,7 +139,7 @@ def _parse_row(raw: dict, line: int, where: str) -> ClinicalRow:
     if not procedure:
         raise InputError(f"{at}: procedure is empty")
     muscle = (raw.get("muscle") or "").strip().upper()
-    if muscle not in MUSCLES:
+    if not isinstance(muscle, str) or muscle not in MUSCLES:
         raise InputError(f"{at}: muscle = {raw.get('muscle')!r} is not one of "
                                  f"{', '.join(MUSCLES)}")
     kind = _choice(raw.get("deviation_kind"), KINDS, f"{at}: deviation_kind")
@@ -236,7 +236,7 @@ def intervals(table: ClinicalTable, procedure: str = "unilateral recession", mus
     [min of the minima, max of the maxima] (their dose bases must agree). An empty tuple means
     that the table has nothing to score this case against.
     """
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         raise InputError(f"kind must be 'exo' or 'eso', got {kind!r}")
     groups: dict[float, list[ClinicalRow]] = {}
     for r in table.select(procedure, muscle, kind, use="validation"):
@@ -295,10 +295,9 @@ def load_clinical_slopes(path=None) -> tuple[ClinicalSlope, ...]:
         text = resources.files("pineye.data").joinpath(CLINICAL_SLOPES_FILE).read_text()
         where = f"bundled {CLINICAL_SLOPES_FILE}"
     else:
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise InputError(f"slope table {path} cannot be read: {exc}") from None
+        from ..inputs import read_user_file
+
+        text = read_user_file(path, "slope table")
         where = f"slope table {path}"
     out = []
     for k, raw in enumerate(commented_csv_rows(text), start=1):

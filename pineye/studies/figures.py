@@ -24,10 +24,11 @@ def new_figure(nrows: int = 1, ncols: int = 1, size=(6.4, 4.4)):
     return fig, axes
 
 
-def save_figure(fig, path) -> Path:
-    path = Path(path)
-    fig.savefig(path, dpi=130)
-    return path
+def save_figure(fig, path, force: bool = False) -> Path:
+    """Save ``fig`` at 130 dpi by the output rule (:func:`pineye.outputs.save_figure`)."""
+    from ..outputs import save_figure as save
+
+    return save(fig, path, force, dpi=130)
 
 
 def eye_colour(k: int) -> str:

@@ -172,6 +172,33 @@ def _pick(values, wanted, what):
         values, key=lambda v: (abs(v - wanted), v))
 
 
+def _check_tornado(tornado_eye, tornado_pd, eyes, pds, kind):
+    """The tornado's eye (one of ``eyes``, by label or an alias of resolve_eye) and deviation
+    (a valid deviation within the design's PD range), checked before any run."""
+    from ..checks import number
+
+    labels = [e.label for e in eyes]
+    label = tornado_eye if isinstance(tornado_eye, str) and tornado_eye in labels else None
+    if label is None:
+        try:
+            label = resolve_eye(tornado_eye).label
+        except (ValueError, TypeError):
+            label = None
+    if label not in labels:
+        if tornado_eye == TORNADO_EYE:  # the default: the last eye when -9 D is not studied
+            label = labels[-1]
+        else:
+            raise InputError(f"tornado eye {tornado_eye!r} is not one of the study's eyes "
+                             f"({', '.join(labels)})")
+    pd = number(tornado_pd, "tornado deviation (PD)", 0.0, planning.MAX_DEVIATION_PD,
+                lo_open=True, unit="PD")
+    planning.check_pathology_input(pd, kind, None)
+    if tornado_pd != TORNADO_PD and not min(pds) <= pd <= max(pds):
+        raise InputError(f"tornado deviation {pd:g} PD is outside the study's deviations "
+                         f"{min(pds):g}-{max(pds):g} PD")
+    return label, pd
+
+
 def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str = "exo",
                           progress: bool = True, force: bool = False, tone=None,
                           parameters=None, tornado_eye: str = TORNADO_EYE,
@@ -191,6 +218,7 @@ def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str
     for p in pds:
         planning.check_pathology_input(p, kind, None)
     eyes = resolve_eyes(eyes)
+    tornado_eye, tornado_pd = _check_tornado(tornado_eye, tornado_pd, eyes, pds, kind)
     parameters = load_parameters() if parameters is None else tuple(parameters)
     if out_dir is not None or table is not None:  # the table only feeds the plot
         table = table if isinstance(table, ClinicalTable) else load_clinical_table(table)

@@ -148,8 +148,11 @@ def validate(table: ClinicalTable | None = None, *, patient=None, tone=None,
     for none); ``objective``: the activation objective (default: the patient model's).
     Raises ValueError when the table has no unilateral LR exotropia intervals.
     """
+    from ..checks import number
+
     table = load_clinical_table() if table is None else table
-    tone = planning.default_tone() if tone is None else float(tone)
+    tone = (planning.default_tone() if tone is None
+            else number(tone, "tone (activation)", 0.0, 1.0))
     pm = planning.resolve_patient(patient, objective=objective)
     rows = []
     for kind in kinds:
@@ -263,6 +266,10 @@ def run_validation(out_dir=None, *, table=None, patient=None, tone=None, force: 
                    objective: str | None = None):
     """:func:`validate` with the table from a path (or None), writing files when ``out_dir``
     is given. Returns (result, {name: path})."""
+    from ..checks import number
+
+    if tone is not None:  # a bad tone would fail every row: refuse it first
+        number(tone, "tone (activation)", 0.0, 1.0)
     tab = table if isinstance(table, ClinicalTable) else load_clinical_table(table)
     if out_dir is not None:  # fail on an existing file before spending time on the study
         prepare_outputs(out_dir, ("validation.csv", "validation_curve.csv", "validation.png"),

@@ -147,15 +147,10 @@ def measurements_from_records(records, *, lateral_deg=DEFAULT_GAZE_DEG, vertical
 
 def read_measurements(path) -> Measurements:
     """A measurement file (``.json``, else CSV), checked (module docstring)."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"measurement file {p} does not exist or is not a regular file")
-    if p.stat().st_size > MAX_FILE_BYTES:
-        raise InputError(f"measurement file {p} is larger than {MAX_FILE_BYTES} bytes")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"measurement file {p} is not readable UTF-8 text ({exc})") from None
+    from ..inputs import read_user_file, user_path
+
+    p = user_path(path, "measurement file")
+    text = read_user_file(p, "measurement file", max_bytes=MAX_FILE_BYTES)
     source = str(p)
     if p.suffix.lower() == ".json":
         try:

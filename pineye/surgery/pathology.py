@@ -139,7 +139,7 @@ PARETIC_RATIO_RANGE = (0.02, 1.0)
 def check_pathology(name) -> str:
     from ..errors import InputError
 
-    if name not in PATHOLOGIES:
+    if not isinstance(name, str) or name not in PATHOLOGIES:
         raise InputError(f"pathology must be one of {', '.join(PATHOLOGIES)}, got {name!r}")
     return name
 

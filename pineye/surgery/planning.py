@@ -166,18 +166,14 @@ def user_calibration_file() -> Path:
 
 def read_calibration(path) -> tuple[float, str]:
     """(tone, source) from a calibration file written by ``pineye calibrate``."""
+    from ..inputs import read_user_file
+
+    p = user_path(path, "calibration file")
+    text = read_user_file(p, "calibration file", max_bytes=MAX_CALIBRATION_BYTES)
     try:
-        p = Path(path)
-    except TypeError:
-        raise InputError(f"a calibration file must be a path, got {path!r}") from None
-    if not p.is_file():
-        raise InputError(f"calibration file {p} does not exist or is not a regular file")
-    if p.stat().st_size > MAX_CALIBRATION_BYTES:
-        raise InputError(f"calibration file {p} is larger than {MAX_CALIBRATION_BYTES} bytes")
-    try:
-        record = json.loads(p.read_text(encoding="utf-8"))
+        record = json.loads(text)
         tone = float(record["tone"])
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, OverflowError) as exc:
         raise InputError(f"calibration file {p} has no readable 'tone' ({exc})") from None
     if not (0.0 <= tone <= 1.0):
         raise InputError(f"calibration file {p}: tone must be an activation in [0, 1], got {tone}")
@@ -279,7 +275,7 @@ def check_pathology_input(deviation_pd, kind: str, muscle: str | None) -> str:
     if muscle is not None and not isinstance(muscle, str):
         raise InputError(f"muscle must be one of {', '.join(MUSCLES)}, got {muscle!r}")
     muscle = expected if muscle is None else muscle.upper()
-    if muscle not in MUSCLES:
+    if not isinstance(muscle, str) or muscle not in MUSCLES:
         raise InputError(f"unknown muscle {muscle!r}; muscles are {', '.join(MUSCLES)}")
     if muscle != expected:
         other = "exotropia" if kind == "exo" else "esotropia"
@@ -425,6 +421,12 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
         offset, iterations = target, 0
         mask = MUSCLE_MASKS[muscle]
         for _ in range(COMITANT_MAX_ITERATIONS):
+            if not abs(offset) < math.pi / 2:  # the command would be beyond +-90 deg
+                raise NoSolutionError(
+                    f"no comitant command explains {deviation_pd:g} PD with alpha {alpha:g}, "
+                    f"tone {tone:g}: the eye falls short of the commanded gaze by more than "
+                    "the command's range (+-90 deg) allows", reason="pathology_not_converged",
+                    value=deviation_pd)
             cmd = comitant_command(pm, offset, alpha=alpha, tone=tone, solver=solver)
             iterations += int(cmd.iterations or 0)
             eq, angles = jit_simulate_recessions(pm.patient, jnp.asarray(cmd.activations), mask,
@@ -490,9 +492,55 @@ def plan(deviation_pd: float, kind: str = "exo", *, muscle: str | None = None, p
     steps = {"activation": dataclasses.asdict(StepInfo(int(act.iterations or 0), t1 - t0)),
              "pathology": dataclasses.asdict(StepInfo(path.iterations,
                                                       time.perf_counter() - t1))}
-    return plan_for_pathology(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
-                              tone=tone, tone_source=tone_source, steps=steps,
-                              t_start=t_start)
+    result = plan_for_pathology(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
+                                tone=tone, tone_source=tone_source, steps=steps,
+                                t_start=t_start)
+    if result.exceeds_cap:
+        check_dose_response(pm, act, result, pathology, alpha=alpha, tone=tone, solver=solver)
+    return result
+
+
+# The deviation step of the dose-response check: the smallest step of a clinical prism bar.
+DOSE_RESPONSE_STEP_PD = 1.0
+
+
+def check_dose_response(pm: PatientModel, act, result: Plan, pathology: str, *, alpha, tone,
+                        solver) -> None:
+    """NoSolutionError when the model's recession no longer grows with the deviation at
+    ``result``: the eye explained for ``DOSE_RESPONSE_STEP_PD`` more deviation, recessed by
+    the plan's r*, must keep some of that deviation (dr*/dD = -G_D / G_r > 0, G the
+    post-operative deviation). Where it does not, the recessed muscle has lost most of its
+    moment arm (its insertion is recessed towards the point where its straight line of pull
+    passes through the globe's centre) and the post-operative position is set by the other
+    muscles' command: the model has no monotone answer there. Checked for plans beyond the
+    cap (the model's large recessions)."""
+    step = DOSE_RESPONSE_STEP_PD
+    d2 = result.deviation_pd + step
+    if d2 > MAX_DEVIATION_PD:
+        d2, step = result.deviation_pd - step, -step
+    mask = MUSCLE_MASKS[result.muscle]
+    path2 = explain_deviation(pm, act.activations, result.muscle, result.kind, d2, pathology,
+                              alpha=alpha, tone=tone, solver=solver)
+    after = simulate_recessions(pm, path2.activations, mask, path2.force_ratio,
+                                [result.recession_mm] * 3, path2.pathology_mask)[0]
+    sign = 1.0 if result.kind == "exo" else -1.0
+    if not sign * after.horizontal_pd * step > 0:
+        from ..model.insertions import recessed
+        from ..model.plant import muscle_state
+
+        state = muscle_state(jnp.eye(3), jnp.zeros(6), recessed(
+            pm.patient, jnp.asarray(mask), result.recession_mm * MM))
+        i = MUSCLES.index(result.muscle)
+        arm, arm0 = (abs(float(np.asarray(s.moment_arm)[i, 1])) / MM for s in (
+            state, muscle_state(jnp.eye(3), jnp.zeros(6), pm.patient)))
+        raise NoSolutionError(
+            f"{result.deviation_pd:g} PD is beyond this model's range for a {result.muscle} "
+            f"recession ({force_law_name(pm.patient)} force law): after the "
+            f"{result.recession_mm:.2f} mm it needs, {d2:g} PD would need no more (the "
+            f"recession no longer grows with the deviation: the recessed {result.muscle}'s "
+            f"moment arm is {arm:.1f} mm of its {arm0:.1f} mm)",
+            reason="dose_response_reversed", value=result.deviation_pd,
+            bound=result.recession_mm)
 
 
 def plan_for_pathology(pm: PatientModel, act, path: PathologyModel, muscle: str, kind: str,

@@ -806,10 +806,12 @@ def uncertainty_figure(u: DoseUncertainty):
     return fig
 
 
-def plot_uncertainty(u: DoseUncertainty, path):
-    """Write :func:`uncertainty_figure` as an image (PNG)."""
-    uncertainty_figure(u).savefig(path, dpi=130)
-    return path
+def plot_uncertainty(u: DoseUncertainty, path, force: bool = False):
+    """Write :func:`uncertainty_figure` as an image (PNG), by the output rule
+    (:func:`pineye.outputs.save_figure`)."""
+    from ..outputs import save_figure
+
+    return save_figure(uncertainty_figure(u), path, force, "uncertainty plot", dpi=130)
 
 
 def measure_speed(draws: int = DEFAULT_DRAWS, seed: int = DEFAULT_SEED, repeats: int = 3) -> dict:
