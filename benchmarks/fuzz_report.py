@@ -1,7 +1,7 @@
 """Run the fuzz suite (tests/test_fuzz.py) at a budget and print its table of outcomes.
 
     python benchmarks/fuzz_report.py                 # the full run: 10,000 inputs
-    python benchmarks/fuzz_report.py --examples 240  # the default suite's subset
+    python benchmarks/fuzz_report.py --subset        # the default suite's subset
     python benchmarks/fuzz_report.py --timeout 60 --json fuzz.json
 
 The table has one row per surface (a public function, a command, the input or output rule
@@ -54,13 +54,15 @@ def main(argv=None) -> int:
     parser.add_argument("--timeout", type=float, default=120.0, help="per-call timeout, s")
     parser.add_argument("--json", type=Path, help="also write the counts here")
     parser.add_argument("-k", dest="select", help="pytest -k expression (a subset of tests)")
+    parser.add_argument("--subset", action="store_true",
+                        help="the default suite's fast subset instead of the full run")
     args = parser.parse_args(argv)
     if args.examples is not None and not 1 <= args.examples <= 10_000_000:
         parser.error("--examples must be between 1 and 10,000,000")
     with tempfile.TemporaryDirectory() as d:
         tally = Path(d) / "tally.json"
         env = dict(os.environ, PINEYE_FUZZ_TIMEOUT=str(args.timeout),
-                   PINEYE_FUZZ_TALLY=str(tally), PINEYE_FUZZ_FULL="1")
+                   PINEYE_FUZZ_TALLY=str(tally), PINEYE_FUZZ_FULL="0" if args.subset else "1")
         if args.examples is not None:
             env["PINEYE_FUZZ_EXAMPLES"] = str(args.examples)
         env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")

@@ -1094,7 +1094,10 @@ def _argv(draw, box) -> tuple[list[str], bool, str]:
             argv += ["--vertical", n()]
     elif cmd == "plantchecks":
         argv = ["study", "plantchecks", "--tone", n()]
-        must_fail = argv[-1] not in ("0", "0.5")
+        try:
+            must_fail = not 0.0 <= float(argv[-1]) <= 1.0 or "x" in argv[-1]
+        except ValueError:
+            must_fail = True
     elif cmd == "comitance":
         argv = ["study", "comitance", "--deviation", n(), "--exo", "--lateral", n()]
         must_fail = argv[3] in ("-1", "nan", "inf", "-inf", "1e12", "1e400", "0x10", "",

@@ -314,9 +314,9 @@ def candidate_doses(nominal_mm: float, cap_mm: float, window_mm=DEFAULT_WINDOW_M
     if window_mm is None:
         lo, hi = GRID_MM, top
     else:
-        w = float(window_mm)
-        if not math.isfinite(w) or w < 0:
-            raise InputError(f"the dose window must be a non-negative number of mm, got {window_mm!r}")
+        from ..checks import number
+
+        w = number(window_mm, "the dose window (mm)", 0.0, None, unit="mm")
         lo, hi = max(GRID_MM, nominal_mm - w), min(top, nominal_mm + w)
     k0, k1 = math.ceil(lo / GRID_MM - 1e-9), math.floor(hi / GRID_MM + 1e-9)
     return np.arange(k0, k1 + 1) * GRID_MM
@@ -325,7 +325,7 @@ def candidate_doses(nominal_mm: float, cap_mm: float, window_mm=DEFAULT_WINDOW_M
 def check_draws(draws, seed) -> tuple[int, int]:
     try:
         n, s = int(draws), int(seed)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"draws and seed must be integers, got {draws!r}, {seed!r}") from None
     if n != draws or not 1 <= n <= 100_000:
         raise InputError(f"draws must be an integer between 1 and 100000, got {draws!r}")
