@@ -55,16 +55,16 @@ FAULTS = ("foreign exception", "NaN", "hang", "silent wrong", "wrong error",
           "file outside/overwritten")
 TALLY: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
 
-# Shares of the budget per test (each set sums to 1). The costly surfaces (a plan or a
+# Shares of the budget per test. The costly surfaces (a plan or a
 # compiled solve per input) get small shares; the boundary, file and rule surfaces the large
 # ones. The full run spreads its 10,000 inputs more thinly over the costly ones.
 SHARES = {"plan": 0.10, "clinical": 0.04, "model": 0.12, "activation": 0.04,
           "patient_file": 0.14, "osim": 0.12, "describe": 0.02, "measurements": 0.06,
           "outputs": 0.12, "inputs": 0.10, "cli": 0.13, "invariants": 0.01}
-if FULL:
-    SHARES = {"plan": 0.04, "clinical": 0.01, "model": 0.14, "activation": 0.04,
-              "patient_file": 0.22, "osim": 0.17, "describe": 0.005, "measurements": 0.08,
-              "outputs": 0.06, "inputs": 0.08, "cli": 0.10, "invariants": 0.005}
+if FULL:  # the output and input rules' spaces are finite (~120 and ~135 cases): all of them
+    SHARES = {"plan": 0.04, "clinical": 0.01, "model": 0.18, "activation": 0.04,
+              "patient_file": 0.30, "osim": 0.22, "describe": 0.005, "measurements": 0.10,
+              "outputs": 0.06, "inputs": 0.08, "cli": 0.12, "invariants": 0.005}
 
 
 def fuzz(name, minimum: int = 3):
