@@ -49,7 +49,9 @@ from pineye.model.patient import DEFAULT_PATIENT_FILE, NS
 
 FULL = os.environ.get("PINEYE_FUZZ_FULL", "") not in ("", "0")
 BUDGET = int(os.environ.get("PINEYE_FUZZ_EXAMPLES", "10000" if FULL else "200"))
-CALL_TIMEOUT_S = float(os.environ.get("PINEYE_FUZZ_TIMEOUT", "120"))
+# A "hang" is a call that never returns (a FIFO read, /dev/zero): the bound is generous so
+# that a compile on a loaded machine is not taken for one.
+CALL_TIMEOUT_S = float(os.environ.get("PINEYE_FUZZ_TIMEOUT", "600"))
 TALLY_FILE = os.environ.get("PINEYE_FUZZ_TALLY")
 FAULTS = ("foreign exception", "NaN", "hang", "silent wrong", "wrong error",
           "file outside/overwritten")
@@ -95,6 +97,16 @@ def time_bound(seconds):
         signal.signal(signal.SIGALRM, old)
 
 
+def _call(fn, args, kwargs, seconds):
+    """fn(*args, **kwargs) under the time bound; ("hang", None) when it outlives it, else
+    ("done", result). A late alarm (after the call returned) is absorbed here."""
+    try:
+        with time_bound(seconds):
+            return "done", fn(*args, **kwargs)
+    except Hang:
+        return "hang", None
+
+
 def _finite(obj) -> bool:
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         obj = obj.to_dict() if hasattr(obj, "to_dict") else dataclasses.asdict(obj)
@@ -135,10 +147,9 @@ def outcome(what: str, fn, *args, must_refuse: bool | None = None, _surface: str
     words in ``_given``: the caller's own arguments), None when the oracle does not know."""
     surface = _surface or getattr(fn, "__name__", str(fn))
     try:
-        with time_bound(_timeout or CALL_TIMEOUT_S):
-            result = fn(*args, **kwargs)
-    except Hang:
-        return record(surface, "hang", what)
+        status, result = _call(fn, args, kwargs, _timeout or CALL_TIMEOUT_S)
+        if status == "hang":
+            return record(surface, "hang", what)
     except Fault as exc:
         return record(surface, exc.kind, what, str(exc))
     except InputError as exc:
@@ -776,7 +787,7 @@ def test_measurements(fn, content, given_as, kind, pathology):
             if given_as == "records":
                 refuse = True
             outcome(f"read_measurements({given_as}: {content})", read_measurements, arg,
-                    must_refuse=refuse, _timeout=30)
+                    must_refuse=refuse, _timeout=180)
         elif given_as in ("path", "bytes", "none", "int", "fifo", "dir") or content == "csv":
             f = fit_measurements if fn == "fit_measurements" else plan_measured
             refuse = any_true(refuse if given_as != "records" else None,
@@ -880,7 +891,7 @@ def test_output_rule(writer, target, force, patient_model):
         path, outside = _target(target, d, name)
         before = _tree(d)
         kind = outcome(f"{writer} -> {target} (force={force})", write, path, force,
-                       _surface=f"output rule: {writer}", _timeout=60,
+                       _surface=f"output rule: {writer}", _timeout=300,
                        must_refuse=target not in ("fresh", "missing_parent")
                        and not (target == "existing" and force))
         after = _tree(d)
@@ -966,7 +977,7 @@ def test_input_rule(reader, kind):
         if kind == "none_or_default" and not reader.startswith("cli"):
             return  # None is the bundled file for these: not a hostile input
         outcome(f"{reader}({kind})", _reader(reader), path, must_refuse=True,
-                _surface=f"input rule: {reader}", _timeout=20)
+                _surface=f"input rule: {reader}", _timeout=180)
 
 
 # ----------------------------------------------------------------------------- command line
