@@ -174,11 +174,17 @@ def call_repr(fn, args, kwargs) -> str:
     return f"{getattr(fn, '__name__', fn)}({', '.join(parts)})"
 
 
-def teardown_module(module):
+def _write_tally():
     if TALLY_FILE:  # the counts only: every fault has already failed its test
         Path(TALLY_FILE).write_text(json.dumps(
             {"budget": BUDGET, "full": FULL, "faults": list(FAULTS),
              "surfaces": {k: dict(v) for k, v in sorted(TALLY.items())}}, indent=2) + "\n")
+
+
+@pytest.fixture(autouse=True)
+def _tally_after_each_test():
+    yield
+    _write_tally()  # after every test, so that a run stopped midway still has its counts
 
 
 # ----------------------------------------------------------------------------- values

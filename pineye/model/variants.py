@@ -790,15 +790,15 @@ def write_patient_file(spec: PatientSpec, path, force: bool = False) -> Path:
     is validated by :func:`pineye.patient.load_patient_text` before anything is written, so
     an inconsistent spec raises PatientFileError and leaves no file behind.
     """
-    from ..checks import user_path
-    from ..outputs import write_text
+    from ..outputs import check_output_file, write_text
 
-    path = user_path(path, "patient file")
+    checked = check_output_file(path, force, "patient file")  # the raw path: "dir/" refused
     if not isinstance(spec, PatientSpec):
         raise InputError(f"spec must be a PatientSpec, got {type(spec).__name__}")
     text = to_urdf(spec)
-    load_patient_text(text, where=f"patient {spec.name!r} for {path}")
-    return write_text(path, text, force=force)
+    load_patient_text(text, where=f"patient {spec.name!r} for {checked}")
+    write_text(path, text, force, "patient file")
+    return checked
 
 
 def regenerate_shipped_variants(directory) -> dict[str, Path]:
