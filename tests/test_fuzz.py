@@ -1453,26 +1453,26 @@ def test_api_cases_of_the_issue(patient_model):
     from pineye.surgery.procedures import plan_procedure
 
     for patient in (3, [1, 2], Opaque(), "a\x00b"):
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="patient (file )?must be a"):
             plan(20, "exo", patient=patient)
     for value in (HUGE, 1j, np.array([0.1, 0.2])):
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="alpha \(QP regularisation\) must be a number"):
             plan(20, "exo", alpha=value)
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="tone \(activation\) must be a number"):
             plan(20, "exo", tone=value)
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="deviation \(prism dioptres\) must be a number"):
             plan(value, "exo")
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="share .* must be a number in"):
         plan_procedure(20, "exo", "bilateral", share="0x10")
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="abduction \(rad\) must be finite"):
         listing_rotation(float("nan"), 0.0)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="outside the human range"):
         variants.myopic_semi_axes(-15.0, 0.0195)  # base fine, result beyond 20 mm
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="insertions \(m\) must be 1 to"):
         variants.carry_insertions(np.zeros((0, 3)), (0.012,) * 3, (0.013,) * 3)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="insertions \(m\) must be 1 to"):
         variants.carry_insertions([[1.0, 2.0]], (0.012,) * 3, (0.013,) * 3)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="semi_axes_m must be three numbers"):
         variants.generate_patient(semi_axes_m={"a": 0.012, "b": 0.012, "c": 0.012})
     root = ET.fromstring(REFERENCE_XML)
     next(root.iter(f"{{{NS}}}pulley")).set("xyz", "0 0 0")
@@ -1496,36 +1496,36 @@ def test_api_cases_of_the_second_pass(tmp_path, patient_model):
     for given in (spec, str(DEFAULT_PATIENT_FILE), DEFAULT_PATIENT_FILE, None):
         assert describe_patient(given)["side"] == "right"
     for bad in (3, patient_model.patient, "a\x00b", b"x"):
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="describe_patient needs a|must be a non-empty path"):
             describe_patient(bad)
     out = tmp_path / "m.osim"
     export_osim(patient_model, out)
-    with pytest.raises(OutputExistsError):
+    with pytest.raises(OutputExistsError, match="already exists"):
         export_osim(patient_model, out)
     export_osim(patient_model, out, force=True)
     for bad in (dict(activations=[1j] * 6), dict(activations="abc"), dict(name="x" * 300),
                 dict(tissue_damping_nms_per_rad={}), dict(wrapping="yes")):
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="must be"):
             export_osim(patient_model, **bad)
     for bad in (None, 3, b"<x/>", tmp_path, tmp_path / "missing.osim"):
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="OpenSim model"):
             import_osim(bad)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="is too long"):
         import_osim(upat_v4_text(), tmp_path / ("x" * 300 + ".urdf"))
     for bad in (b"m.csv", None, 3):
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="measurement file must be a file path"):
             read_measurements(bad)
     for kw in (dict(growth=np.array(["centre"])), dict(name="eye\n"),
                dict(pulley_offsets_mm={"LR": "123"}), dict(insertion_mm={1: 7.0})):
-        with pytest.raises(InputError):
+        with pytest.raises(InputError, match="must be|muscle names are strings"):
             variants.generate_patient(**kw)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="curves must be ForceLengthCurves"):
         load_patient(curves="abc")
     with pytest.raises(InputError, match="incomitance_report"):
         incomitance_report({"deviation_pd": 20, "bogus": 1})
     with pytest.raises(InputError, match="incomitance_report"):
         incomitance_report({"kind": "exo"})
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="is too long"):
         variants.write_patient_file(spec, tmp_path / ("x" * 300))
     with pytest.raises(InputError, match="directory"):
         variants.write_patient_file(spec, str(tmp_path / "sub") + os.sep)
