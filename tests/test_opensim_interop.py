@@ -28,8 +28,12 @@ def test_upat_v4_imports_and_loads():
     assert spec.orbital_k_cubic == pytest.approx(34.5297e-4, rel=1e-12)
     assert all(m.pulley_gain == 0 for m in spec.muscles)
     assert "wrapping" in spec.description and "fixed" in spec.description
-    # the loader projects UPAT's insertions (0.0-1.0 mm off the 12 mm sphere)
-    assert 0.9e-3 < float(np.max(np.abs(pm.insertion_projection_m))) < 1.05e-3
+    # UPAT's insertions (0.0-1.0 mm off the 12 mm sphere) are kept; projected on request
+    assert spec.insertions == "kept" and not np.any(pm.insertion_projection_m)
+    projected = load_patient_text(import_osim(UPAT, project_insertions=True)).spec
+    moved = max(np.linalg.norm(a.insertion - b.insertion) for a, b in zip(spec.muscles,
+                                                                          projected.muscles))
+    assert 0.9e-3 < moved < 1.05e-3
 
 
 def test_upat_v4_imports_with_active_pulleys(tmp_path):
@@ -152,3 +156,17 @@ def test_the_export_says_when_the_force_law_is_not_carried():
 
     assert "Hill-law twin" in export_osim(load_patient(force_law="lti"))
     assert "Hill-law twin" not in export_osim(load_patient(force_law="hill"))
+
+
+@pytest.mark.parametrize("paths", ["straight", "wrapped"])
+def test_cli_export_is_the_api_export(tmp_path, paths):
+    """``pineye export --osim F --paths P`` writes what the API writes for the same patient."""
+    from pineye.cli import main
+    from pineye.surgery.planning import healthy_activations
+
+    out = tmp_path / f"{paths}.osim"
+    assert main(["export", "--osim", str(out), "--paths", paths]) == 0
+    pm = load_patient(pulleys="fixed", paths=paths)
+    api = export_osim(pm, activations=np.asarray(healthy_activations(pm).activations))
+    assert out.read_text(encoding="utf-8") == api
+    assert ("PathWrap" in api) == (paths == "wrapped")

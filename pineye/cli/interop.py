@@ -15,7 +15,7 @@ def cmd_export(args) -> str:
     src = args.patient or DEFAULT_PATIENT_FILE
     if args.osim.exists() and not args.force:
         raise FileExistsError(f"{args.osim} already exists; pass --force to overwrite it")
-    pm = load_patient(src, pulleys="fixed")
+    pm = load_patient(src, pulleys="fixed", paths=args.paths)
     if args.activations == "healthy":
         from ..surgery.planning import healthy_activations
 
@@ -23,7 +23,7 @@ def cmd_export(args) -> str:
     else:
         a = np.zeros(6)
     export_osim(pm, args.osim, activations=a)
-    return (f"wrote {args.osim}: OpenSim 4.x model of {src} (fixed pulleys, straight paths, "
+    return (f"wrote {args.osim}: OpenSim 4.x model of {src} (fixed pulleys, {args.paths} paths, "
             f"Millard2012 muscles, UPAT tissue law per coordinate); default activations "
             f"{args.activations}: " + ", ".join(f"{x:.4f}" for x in a))
 
@@ -31,20 +31,33 @@ def cmd_export(args) -> str:
 def cmd_import(args) -> str:
     from ..interop.opensim import import_osim
 
+    from ..interop.opensim import insertion_offsets
+
     import_osim(args.osim, args.out, side=args.side, name=args.name,
-                active_pulleys=args.active_pulleys, force=args.force)
+                active_pulleys=args.active_pulleys, force=args.force,
+                project_insertions=args.project_insertions)
+    offsets = insertion_offsets(args.osim, args.side)
+    moves = ", ".join(f"{m} {d * 1e3:+.3f} mm" for m, d in offsets.items())
+    where = (f"insertions projected radially onto the sclera, moved by: {moves}"
+             if args.project_insertions else
+             f"insertions kept as in the file (radial offset from the sclera: {moves})")
     return (f"wrote {args.out}: pineye patient from {args.osim} ({args.side} eye, "
-            f"{'active (Demer)' if args.active_pulleys else 'fixed'} pulleys)")
+            f"{'active (Demer)' if args.active_pulleys else 'fixed'} pulleys); {where}")
 
 
 def register(subparsers) -> None:
     """Register ``export`` and ``import`` on the pineye command line."""
+    from ..model.paths import DEFAULT_PATHS, PATHS
+
     p = subparsers.add_parser("export", help="write a patient as an OpenSim 4.x model")
     p.add_argument("--osim", type=Path, required=True, metavar="FILE", help="the .osim to write")
     p.add_argument("--patient", type=Path, help="patient URDF (default: the bundled emmetropic eye)")
     p.add_argument("--activations", choices=("healthy", "zero"), default="healthy",
                    help="default activations in the model: a_healthy holding primary gaze with "
                    "fixed pulleys (default), or zero")
+    p.add_argument("--paths", choices=PATHS, default=DEFAULT_PATHS,
+                   help="muscle paths: straight, or wrapped on the globe (a PathWrap on the "
+                   "globe's WrapSphere / WrapEllipsoid)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=cmd_export)
 
@@ -55,6 +68,9 @@ def register(subparsers) -> None:
     p.add_argument("--name")
     p.add_argument("--active-pulleys", action="store_true",
                    help="add pineye's Demer pulley rule (the source's pulleys are fixed)")
+    p.add_argument("--project-insertions", action="store_true",
+                   help="move the insertions radially onto the sclera (default: keep the file's "
+                   "points); the output says how far each one moved")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=cmd_import)
 

@@ -56,6 +56,7 @@ the oracle tests) does.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import xml.etree.ElementTree as ET
@@ -67,6 +68,7 @@ import numpy as np
 
 from ..errors import InputError, PatientFileError
 from ..model.forcelaw import force_law_name
+from ..model.globe import project_radially, radial_distance_to_surface
 from ..model.paths import paths_name
 from ..model.patient import (
     MUSCLES,
@@ -77,6 +79,7 @@ from ..model.patient import (
     PatientSpec,
     load_patient,
     load_patient_text,
+    parse_patient_xml,
     to_urdf,
 )
 from .conventions import (
@@ -421,11 +424,15 @@ def _muscle_key(name: str, prefix: str) -> str | None:
 
 def import_osim(source, out: str | Path | None = None, *, side: str = "right",
                 name: str | None = None, active_pulleys: bool = False,
-                force: bool = False) -> str:
+                force: bool = False, project_insertions: bool = False) -> str:
     """A pineye patient URDF (text) from a UPAT-style OpenSim eye (.osim path or text).
 
     side: which eye of the model to carry ('right': ``r_eye``, 'left': ``l_eye``);
     active_pulleys: add pineye's Demer rule (the source's pulleys are fixed points);
+    project_insertions: move each insertion radially onto the globe's sclera (by
+    :func:`insertion_offsets`, stated in the patient's description) instead of keeping the
+    file's points (``insertions="kept"`` in the patient file: both engines then attach the
+    muscles at the same points);
     out: also write the file there (refused if it exists unless ``force``).
     The text is validated by pineye's loader before it is returned.
     Raises :class:`pineye.errors.PatientFileError` naming what cannot be carried over.
@@ -612,17 +619,30 @@ def import_osim(source, out: str | Path | None = None, *, side: str = "right",
     notes.append("pulleys " + ("given pineye's Demer rule" if active_pulleys
                                else "fixed, as in the source model"))
     credits = _child_text(model, "publications") or _child_text(model, "credits") or ""
+    muscles = tuple(found[m] for m in MUSCLES)
+    moved = {m.name: float(radial_distance_to_surface(semi, m.insertion, centre))
+             for m in muscles}
+    moves = ", ".join(f"{k} {v * 1e3:+.3f} mm" for k, v in moved.items())
+    if project_insertions:
+        muscles = tuple(dataclasses.replace(m, insertion=np.asarray(
+            project_radially(semi, m.insertion, centre))) for m in muscles)
+        placed = ("Insertions projected radially onto the sclera (moved by the file's radial "
+                  f"offsets from it: {moves}).")
+    else:
+        placed = ("Insertions kept where the source puts them (radial offsets from the sclera: "
+                  f"{moves}).")
     spec = PatientSpec(
         name=name or model.get("name", "imported"),
         side=side,
         semi_axes_m=tuple(float(x) for x in semi),
         globe_centre_m=tuple(float(x) + 0.0 for x in centre),
-        muscles=tuple(found[m] for m in MUSCLES),
+        muscles=muscles,
+        insertions="projected" if project_insertions else "kept",
         orbital_k_linear=float(k[0, 0]),
         orbital_k_cubic=float(k[0, 1]),
         globe_mass_kg=mass,
         description=(f"Imported from {where} ({side} eye): " + "; ".join(notes)
-                     + ". Insertions as in the source (the loader projects them onto the sclera)."),
+                     + ". " + placed),
         sources={"geometry": credits or where, "import": "pineye.interop.opensim.import_osim"},
     )
     urdf = to_urdf(spec)
@@ -633,3 +653,14 @@ def import_osim(source, out: str | Path | None = None, *, side: str = "right",
             raise FileExistsError(f"{out} already exists; pass force=True (--force) to overwrite it")
         out.write_text(urdf, encoding="utf-8")
     return urdf
+
+
+def insertion_offsets(source, side: str = "right") -> dict:
+    """How far (m, radially, + outside) each insertion of a UPAT-style .osim (path or text)
+    lies from the globe's sclera: what ``import_osim(..., project_insertions=True)`` moves
+    each one by."""
+    spec = parse_patient_xml(import_osim(source, side=side), "imported patient")
+    semi, centre = np.asarray(spec.semi_axes_m), np.asarray(spec.globe_centre_m)
+    return {m.name: float(radial_distance_to_surface(semi, m.insertion, centre))
+            for m in spec.muscles}
+

@@ -4,7 +4,11 @@ antero-posterior insertion perturbation), in SI.
 The insertion of muscle m moves by an arc length r (m) along the sclera, in the plane of the
 globe's geometric centre (``patient.globe_centre``, which need not be the centre of
 rotation), the insertion and the muscle's primary-gaze pulley (its line of action), toward
-the pulley (:func:`pineye.model.globe.recess_along_sclera`); r < 0 advances it.
+the pulley (:func:`pineye.model.globe.recess_along_sclera`); r < 0 advances it. The surface it
+moves on is the globe's ellipsoid scaled about its centre through the insertion
+(:func:`shell`): the sclera itself for an insertion on it (the ratio is 1 to round-off), and
+for a patient file that keeps an insertion off the sclera (``insertions="kept"``) the shell
+through that point, so that a recession of 0 leaves it where it is.
 """
 
 from __future__ import annotations
@@ -12,7 +16,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .globe import angles_for_arcs, plane_section, point_on_section, recess_along_sclera
+from .globe import (angles_for_arcs, plane_section, point_on_section, recess_along_sclera,
+                    surface_ratio)
+
+
+def shell(patient, i):
+    """Semi-axes (3,) m of the globe's ellipsoid scaled about its centre through insertion i."""
+    return patient.semi_axes * surface_ratio(patient.semi_axes, patient.insertion[i],
+                                             patient.globe_centre)
 
 
 def recessed(patient, muscle_mask, recession_m):
@@ -20,7 +31,7 @@ def recessed(patient, muscle_mask, recession_m):
 
     A negative value advances the insertion. ``muscle_mask`` is one-hot (6,)."""
     i = jnp.argmax(muscle_mask)
-    moved = recess_along_sclera(patient.semi_axes, patient.insertion[i], patient.pulley[i],
+    moved = recess_along_sclera(shell(patient, i), patient.insertion[i], patient.pulley[i],
                                 recession_m, patient.globe_centre)
     return with_insertion(patient, muscle_mask, moved)
 
@@ -39,13 +50,14 @@ def recession_path(patient, muscle_mask, recessions_m):
     i = jnp.argmax(muscle_mask)
     c = patient.globe_centre
     u, v = plane_section(patient.insertion[i], patient.pulley[i], c)
-    phis = angles_for_arcs(patient.semi_axes, u, v, recessions_m)
-    return jax.vmap(lambda phi: point_on_section(patient.semi_axes, u, v, phi, c))(phis)
+    semi = shell(patient, i)
+    phis = angles_for_arcs(semi, u, v, recessions_m)
+    return jax.vmap(lambda phi: point_on_section(semi, u, v, phi, c))(phis)
 
 
 def recession_chord(patient, muscle_mask, recession_m):
     """What a caliper reads (m): the straight distance between old and new insertion."""
     i = jnp.argmax(muscle_mask)
-    moved = recess_along_sclera(patient.semi_axes, patient.insertion[i], patient.pulley[i],
+    moved = recess_along_sclera(shell(patient, i), patient.insertion[i], patient.pulley[i],
                                 recession_m, patient.globe_centre)
     return jnp.linalg.norm(moved - patient.insertion[i])

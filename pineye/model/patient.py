@@ -15,7 +15,11 @@ sphere, so the loader accepts an insertion whose radial distance from the sclera
 ``INSERTION_TOLERANCE_M`` (1.5 mm: above the largest offset in the reference data, below
 a tenth of the globe radius) and projects it radially (along the ray from the globe's
 geometric centre) onto the surface; anything farther is an error. The projection is applied to the Pinocchio
-frames too, so the model and the pytree describe the same eye.
+frames too, so the model and the pytree describe the same eye. A file may instead keep its
+insertions where it puts them (``<pineye:patient insertions="kept">``, what an import of an
+OpenSim model writes so that both engines see the same attachment points): they are then
+still checked against the tolerance but not moved, and a recession starts from the point
+itself, on the globe's ellipsoid scaled through it (:func:`pineye.model.globe.recess_along_sclera`).
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ from .physical import (CLEARANCE_GAZES_DEG, CLEARANCE_NEEDED_M, INSERTION_TOLERA
 # checkout's urdf/ link): an installed wheel has them too.
 # <pineye:globe> attributes of the geometric centre (globe frame x, y, z; m; default 0).
 GLOBE_CENTRE_ATTRIBUTES = ("centre_axial_m", "centre_vertical_m", "centre_horizontal_m")
+# <pineye:patient insertions=...>: projected onto the sclera at load (default), or kept
+INSERTION_RULES = ("projected", "kept")
 SHIPPED_PATIENTS_DIR = Path(str(resources.files("pineye.data").joinpath("patients")))
 DEFAULT_PATIENT_FILE = SHIPPED_PATIENTS_DIR / "emmetropic.urdf"
 
@@ -134,6 +140,8 @@ class PatientSpec:
     sources: dict = field(default_factory=dict)
     # the globe's geometric centre in the globe frame (origin: the centre of rotation), m
     globe_centre_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # "projected": insertions moved radially onto the sclera at load; "kept": as the file says
+    insertions: str = "projected"
 
 
 @dataclass(frozen=True)
@@ -141,7 +149,7 @@ class PatientModel:
     """A loaded patient: the Pinocchio model, the JAX pytree and what the file said.
 
     ``insertion_projection_m`` is how far (m, radially) each insertion was moved onto the
-    sclera at load time.
+    sclera at load time (zeros when the file keeps its insertions, ``spec.insertions``).
     """
 
     spec: PatientSpec
@@ -231,6 +239,10 @@ def parse_patient_xml(text: str, where: str = "patient file") -> PatientSpec:
     side = pat.get("side", "right") if pat is not None else "right"
     if side not in ("right", "left"):
         raise PatientFileError(f"{where}: side must be 'right' or 'left', got {side!r}")
+    insertions = pat.get("insertions", "projected") if pat is not None else "projected"
+    if insertions not in INSERTION_RULES:
+        raise PatientFileError(f"{where}: insertions must be one of {', '.join(INSERTION_RULES)}, "
+                               f"got {insertions!r}")
 
     g = root.find(_P + "globe")
     if g is None:
@@ -317,6 +329,7 @@ def parse_patient_xml(text: str, where: str = "patient file") -> PatientSpec:
         semi_axes_m=semi,
         globe_centre_m=centre,
         muscles=tuple(found[m] for m in MUSCLES),
+        insertions=insertions,
         orbital_k_linear=k1,
         orbital_k_cubic=k3,
         passive_scale=passive_scale,
@@ -373,7 +386,8 @@ def build_pinocchio_model(text: str, spec: PatientSpec) -> pin.Model:
         fid = model.getFrameId(f"{m.name}_insertion")
         frame = model.frames[fid]
         placement = frame.placement.copy()
-        placement.translation = np.asarray(globe.project_radially(semi, m.insertion, centre))
+        placement.translation = (np.asarray(globe.project_radially(semi, m.insertion, centre))
+                                 if spec.insertions == "projected" else np.asarray(m.insertion))
         frame.placement = placement
         model.frames[fid] = frame
         for label, point in (("origin", m.origin), ("pulley", m.pulley)):
@@ -450,7 +464,12 @@ def load_patient_text(text: str, *, where: str = "patient file", path: Path | No
     patient = patient_from_model(model, spec, curves or load_curves(), force_law, paths)
     if pulleys == "fixed":
         patient = patient.with_fixed_pulleys()
-    _check_physical(patient, where)
+    if spec.insertions == "kept":  # checked within the tolerance above, not moved
+        offsets = np.zeros(len(MUSCLES))
+        _check_physical(patient.replace(insertion=globe.project_radially(
+            patient.semi_axes, patient.insertion, patient.globe_centre)), where)
+    else:
+        _check_physical(patient, where)
     return PatientModel(spec=spec, model=model, patient=patient, path=path,
                         insertion_projection_m=offsets, pulleys=pulleys)
 
@@ -509,7 +528,8 @@ def to_urdf(spec: PatientSpec) -> str:
     ]
     lines += [
         f'<robot name="{_attr(spec.name)}" xmlns:pineye="{NS}">',
-        f'  <pineye:patient side="{spec.side}" description="{_attr(spec.description)}"/>',
+        f'  <pineye:patient side="{spec.side}" description="{_attr(spec.description)}"'
+        + (f' insertions="{spec.insertions}"' if spec.insertions != "projected" else "") + "/>",
     ]
     for key, text in spec.sources.items():
         lines.append(f'  <pineye:source key="{_attr(key)}" text="{_attr(text)}"/>')
