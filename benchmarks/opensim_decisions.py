@@ -49,7 +49,8 @@ def recessions(variant: str) -> dict:
         from pineye.interop.opensim import import_osim, upat_v4_text
         from pineye.model.patient import load_patient_text
 
-        up = load_patient_text(import_osim(upat_v4_text(), active_pulleys=True))
+        up = load_patient_text(import_osim(upat_v4_text(), active_pulleys=True,
+                                            project_insertions=True))
         pm = dataclasses.replace(pm, patient=pm.patient.replace(insertion=up.patient.insertion))
     return {str(pd): plan(pd, "exo", patient=pm).recession_mm for pd in PDS}
 

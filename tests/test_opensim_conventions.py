@@ -106,7 +106,7 @@ opensim = pytest.importorskip("opensim")
 def test_opensim_body_rotation_and_axes_match():
     from pineye.interop.opensim import export_osim, load_opensim_model
 
-    model, state = load_opensim_model(export_osim("urdf/emmetropic.urdf"))
+    model, state = load_opensim_model(export_osim("urdf/emmetropic.urdf"))  # PathSprings
     q = [0.2, -0.15, 0.1]
     cs = model.getCoordinateSet()
     for i in range(3):

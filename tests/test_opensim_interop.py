@@ -74,7 +74,9 @@ def test_import_left_eye_of_upat_has_no_muscles():
 
 
 def test_export_round_trips_through_import():
-    pm = load_patient(SHIPPED_PATIENTS_DIR / "myopic_-9D.urdf", pulleys="fixed")
+    # the Hill law (Millard2012 muscles) is what an import reads; the LTI law exports as
+    # PathSprings, which carry no F_max or curves
+    pm = load_patient(SHIPPED_PATIENTS_DIR / "myopic_-9D.urdf", pulleys="fixed", force_law="hill")
     back = load_patient_text(import_osim(export_osim(pm)), pulleys="fixed")
     p, q = pm.patient, back.patient
     for key in ("semi_axes", "origin", "pulley", "insertion", "f_max", "optimal_fibre_length",
@@ -88,7 +90,7 @@ def test_export_left_eye_names():
     from pineye.model.patient import mirrored, to_urdf
 
     spec = mirrored(load_patient().spec)
-    text = export_osim(load_patient_text(to_urdf(spec), pulleys="fixed"))
+    text = export_osim(load_patient_text(to_urdf(spec), pulleys="fixed", force_law="hill"))
     assert "l_eye_add_abd" in text and "l_Lateral_Rectus" in text and "r_eye" not in text
     back = load_patient_text(import_osim(text, side="left"))
     assert back.side == "left"
@@ -96,7 +98,11 @@ def test_export_left_eye_names():
 
 def test_export_states_what_it_cannot_carry():
     text = export_osim(load_patient())  # active pulleys in pineye
-    assert "FIXED" in text and "active pulleys" in text and "no wrapping" in text
+    assert "ACTIVE in pineye" in text and "MovingPathPoint" in text and "no wrapping" in text
+    assert "FIXED" in export_osim(load_patient(pulleys="fixed"))
+    assert "ExpressionBasedBushingForce" in text and "log R" in text  # pineye's tissue law
+    assert text.count("<ExpressionBasedCoordinateForce ") == 0
+    assert export_osim(load_patient(), tissue="fick").count("<ExpressionBasedCoordinateForce ") == 3
 
 
 def test_export_refuses_bad_input(tmp_path):
@@ -105,8 +111,13 @@ def test_export_refuses_bad_input(tmp_path):
         export_osim(pm, activations=[0.1] * 5)
     with pytest.raises(InputError, match="activations"):
         export_osim(pm, activations=[np.nan] * 6)
+    hill = load_patient(force_law="hill")
     with pytest.raises(InputError, match="passive force scale 1.2"):
-        export_osim(pm.patient.replace(passive_scale=np.float64(1.2)))
+        export_osim(hill.patient.replace(passive_scale=np.float64(1.2)))
+    # the LTI law carries the passive scale in F_0(a) (the PathSprings' resting lengths)
+    assert "PathSpring" in export_osim(pm.patient.replace(passive_scale=np.float64(1.2)))
+    with pytest.raises(InputError, match="tissue"):
+        export_osim(pm, tissue="helmholtz")
     with pytest.raises(InputError, match="PatientModel"):
         export_osim(42)
 
@@ -119,7 +130,8 @@ def test_exported_files_load_in_opensim(tmp_path):
 
     for name in ("emmetropic.urdf", "myopic_-9D.urdf"):
         path = tmp_path / (name + ".osim")
-        export_osim(SHIPPED_PATIENTS_DIR / name, path, activations=[0.1] * 6)
+        export_osim(load_patient(SHIPPED_PATIENTS_DIR / name, force_law="hill"), path,
+                    activations=[0.1] * 6)
         model, state = load_opensim_model(path)
         assert model.getMuscles().getSize() == 6
         assert model.getCoordinateSet().getSize() == 3
@@ -138,7 +150,8 @@ def test_cli_export_and_import(tmp_path, capsys):
     from pineye.cli import main
 
     osim_file, urdf = tmp_path / "eye.osim", tmp_path / "eye.urdf"
-    assert main(["export", "--osim", str(osim_file), "--activations", "zero"]) == 0
+    assert main(["export", "--osim", str(osim_file), "--activations", "zero",
+                 "--force-law", "hill"]) == 0
     assert "<Millard2012EquilibriumMuscle" in osim_file.read_text()
     assert main(["import", "--osim", str(osim_file), "--out", str(urdf)]) == 0
     load_patient(urdf)
@@ -148,14 +161,23 @@ def test_cli_export_and_import(tmp_path, capsys):
     assert "l_eye" in capsys.readouterr().err
 
 
-def test_the_export_says_when_the_force_law_is_not_carried():
-    """OpenSim's Millard2012 muscle has no parallel term K (L - L_p): an LTI patient exports as
-    its Hill-law twin and the file says so; a Hill patient's file does not."""
-    from pineye.interop.opensim import export_osim
+def test_the_export_carries_the_force_law():
+    """The LTI law exports as PathSprings (stiffness K, resting length L_p - F_0(a)/K), the
+    Hill law as Millard2012 muscles; an import reads the latter and names the former."""
+    from pineye.interop.opensim import export_osim, lti_resting_lengths
     from pineye.model.patient import load_patient
 
-    assert "Hill-law twin" in export_osim(load_patient(force_law="lti"))
-    assert "Hill-law twin" not in export_osim(load_patient(force_law="hill"))
+    pm = load_patient(force_law="lti")
+    text = export_osim(pm, activations=[0.2] * 6)
+    assert text.count("<PathSpring ") == 6 and "Millard2012EquilibriumMuscle" not in text
+    L0 = lti_resting_lengths(pm.patient, [0.2] * 6)
+    assert f"<resting_length>{float(L0[0])!r}</resting_length>" in text
+    assert "<stiffness>13.11</stiffness>" in text
+    assert text.count("<Millard2012EquilibriumMuscle ") == 0
+    hill = export_osim(load_patient(force_law="hill"))
+    assert hill.count("<Millard2012EquilibriumMuscle ") == 6 and "PathSpring" not in hill
+    with pytest.raises(PatientFileError, match="PathSpring"):
+        import_osim(text)
 
 
 @pytest.mark.parametrize("paths", ["straight", "wrapped"])
@@ -166,7 +188,7 @@ def test_cli_export_is_the_api_export(tmp_path, paths):
 
     out = tmp_path / f"{paths}.osim"
     assert main(["export", "--osim", str(out), "--paths", paths]) == 0
-    pm = load_patient(pulleys="fixed", paths=paths)
+    pm = load_patient(pulleys="fixed", paths=paths)  # the CLI's defaults: fixed, LTI
     api = export_osim(pm, activations=np.asarray(healthy_activations(pm).activations))
     assert out.read_text(encoding="utf-8") == api
     assert ("PathWrap" in api) == (paths == "wrapped")

@@ -39,7 +39,8 @@ def setup(request):
     pm = load_patient(SHIPPED_PATIENTS_DIR / request.param, pulleys="fixed", curves=curves,
                       force_law="hill")
     a = np.asarray(healthy_activations(pm).activations)
-    eye = OpenSimEye(export_osim(pm, activations=a))
+    # UPAT's tissue law per coordinate in OpenSim: these tests compare both laws against it
+    eye = OpenSimEye(export_osim(pm, activations=a, tissue="fick"))
     return pm, a, eye, agreement(pm, eye, a)
 
 
@@ -106,7 +107,8 @@ def test_replayed_plan(setup):
     sick = with_force_ratio(pm.patient, mask, p.force_ratio)
     for r_mm, expected in ((0.0, p.deviation_pd), (p.recession_mm, p.residual.horizontal_pd),
                            (p.rounded_recession_mm, p.rounded_residual.horizontal_pd)):
-        eye = OpenSimEye(export_osim(recessed(sick, mask, r_mm * 1e-3), activations=a))
+        eye = OpenSimEye(export_osim(recessed(sick, mask, r_mm * 1e-3), activations=a,
+                                     tissue="fick"))
         q = eye.equilibrium(a)
         replayed = 100 * math.tan(-q[0])  # right eye: abduction = -r_eye_add_abd
         assert abs(replayed - expected) < REPLAY_TOL_PD, (r_mm, replayed, expected)

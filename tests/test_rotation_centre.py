@@ -220,7 +220,7 @@ def test_opensim_export_places_the_globe_at_its_centre():
 
     for side in ("right", "left"):
         spec = generate_patient(-9.0, rotation_centre="measured", side=side)
-        pm = load_patient_text(to_urdf(spec), pulleys="fixed")
+        pm = load_patient_text(to_urdf(spec), pulleys="fixed", force_law="hill")
         text = export_osim(pm)
         want = " ".join(repr(float(v)) for v in np.asarray(pm.patient.globe_centre))
         assert f"<translation>{want}</translation>" in text

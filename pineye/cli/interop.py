@@ -15,7 +15,7 @@ def cmd_export(args) -> str:
     src = args.patient or DEFAULT_PATIENT_FILE
     if args.osim.exists() and not args.force:
         raise FileExistsError(f"{args.osim} already exists; pass --force to overwrite it")
-    pm = load_patient(src, pulleys="fixed", paths=args.paths)
+    pm = load_patient(src, pulleys=args.pulleys, paths=args.paths, force_law=args.force_law)
     if args.activations == "healthy":
         from ..surgery.planning import healthy_activations
 
@@ -23,8 +23,12 @@ def cmd_export(args) -> str:
     else:
         a = np.zeros(6)
     export_osim(pm, args.osim, activations=a)
-    return (f"wrote {args.osim}: OpenSim 4.x model of {src} (fixed pulleys, {args.paths} paths, "
-            f"Millard2012 muscles, UPAT tissue law per coordinate); default activations "
+    muscles = ("PathSprings (the length-tension-innervation law at these activations)"
+               if args.force_law == "lti" else "Millard2012 muscles (the Hill law)")
+    pulleys = ("pulleys at their primary-gaze points, pineye's active rule stated in the file"
+               if args.pulleys == "active" else "fixed pulleys")
+    return (f"wrote {args.osim}: OpenSim 4.x model of {src} ({pulleys}, {args.paths} paths, "
+            f"{muscles}, orbital tissue on log R as in pineye); activations "
             f"{args.activations}: " + ", ".join(f"{x:.4f}" for x in a))
 
 
@@ -47,6 +51,8 @@ def cmd_import(args) -> str:
 
 def register(subparsers) -> None:
     """Register ``export`` and ``import`` on the pineye command line."""
+    from ..model.forcelaw import DEFAULT_FORCE_LAW, FORCE_LAWS
+    from ..model.patient import PULLEYS
     from ..model.paths import DEFAULT_PATHS, PATHS
 
     p = subparsers.add_parser("export", help="write a patient as an OpenSim 4.x model")
@@ -55,6 +61,12 @@ def register(subparsers) -> None:
     p.add_argument("--activations", choices=("healthy", "zero"), default="healthy",
                    help="default activations in the model: a_healthy holding primary gaze with "
                    "fixed pulleys (default), or zero")
+    p.add_argument("--force-law", choices=FORCE_LAWS, default=DEFAULT_FORCE_LAW,
+                   help="lti (default: PathSprings at the model's activations) or hill "
+                   "(Millard2012 muscles, what `pineye import --osim` reads)")
+    p.add_argument("--pulleys", choices=PULLEYS, default="fixed",
+                   help="fixed (default) or active (the file states the rule and holds the "
+                   "primary-gaze points; the activations are then the active-pulley eye's)")
     p.add_argument("--paths", choices=PATHS, default=DEFAULT_PATHS,
                    help="muscle paths: straight, or wrapped on the globe (a PathWrap on the "
                    "globe's WrapSphere / WrapEllipsoid)")

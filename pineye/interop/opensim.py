@@ -1,7 +1,20 @@
 r"""OpenSim 4.x interop: a pineye patient as an .osim model, and an UPAT-style .osim as a patient.
 
 **Export** (:func:`export_osim`). The globe is a body on a CustomJoint with UPAT v4's three
-rotational coordinates (:mod:`pineye.interop.conventions`: R = Ry(q1) Rz(q2) Rx(q3)). Each
+rotational coordinates (:mod:`pineye.interop.conventions`: R = Ry(q1) Rz(q2) Rx(q3)).
+
+*The length-tension-innervation law* (pineye's default, :mod:`pineye.model.forcelaw`),
+:math:`T = \sigma(F_0(a) + K (L - L_p))` with :math:`F_0(a) = F_{max}(f_A(l_p) a + s_P
+f_P(l_p))`, is linear in the path length L at a given innervation: each muscle is exported
+as an OpenSim ``PathSpring`` on the muscle's path, stiffness K and resting length
+:math:`L_0 = L_p - F_0(a)/K` (:func:`lti_resting_lengths`), whose tension
+:math:`K \max(0, L - L_0)` is the law with a hard clamp in place of pineye's smooth one (of
+width w = 0.002 N: they differ by at most w·log 2, and by w·exp(-T/w) for a taut muscle of
+tension T). The innervation is in the resting length: a model holds one activation vector
+(change it with ``PathSpring.setRestingLength``, as :class:`pineye.interop.oracle.OpenSimEye`
+does).
+
+*The Hill/Millard law* (``force_law="hill"``): each
 muscle is a ``Millard2012EquilibriumMuscle`` with pineye's F_max, l_opt and tendon slack, a
 rigid tendon (``ignore_tendon_compliance``), no pennation, no fibre damping, zero minimum
 activation, and UPAT v4's curve parameters (active: 0.55 / 0.70 / 1.80 l_opt, shallow slope
@@ -14,12 +27,30 @@ curves evaluated exactly.
 
 What the file cannot carry, it states in its ``<credits>`` note:
 
-- **active pulleys**: OpenSim has no gaze-dependent path point that follows Demer's rule here;
-  the pulleys are exported fixed at their primary-gaze positions (pineye ``pulleys="fixed"``);
-- **orbital tissue**: exported per coordinate as UPAT does (one
-  ``ExpressionBasedCoordinateForce`` per coordinate, :math:`Q_i = -k_1 q_i - k_3 q_i^3`,
-  N·m); pineye's default applies the same constants to log R, which agrees on the coordinate
-  axes and differs at oblique gazes (conventions module);
+- **active pulleys**: the file holds each pulley at its primary-gaze position, a fixed
+  ``PathPoint`` on the ground, and states pineye's rule (the pulley slides along its
+  origin -> pulley axis by the coupled insertions' antero-posterior shift; the coupling
+  matrix is in the note). OpenSim's gaze-dependent point, ``MovingPathPoint``, cannot state
+  that rule: its location functions take one coordinate each (the insertion's shift depends
+  on all three), and OpenSim applies the tension's work on a moving point to the
+  coordinates, i.e. the globe would move the pulley, while in pineye (Demer's active-pulley
+  hypothesis) the orbital layer moves it and its reaction is on the orbit. The oracle places
+  the fixed points per gaze (:class:`pineye.interop.oracle.OpenSimEye` given the coupling,
+  from OpenSim's own kinematics of the insertions);
+- **orbital tissue**: pineye's law on the rotation vector w = log R,
+  :math:`\tau = -k_1 w - k_3 w^{\circ 3}`, as one ``ExpressionBasedBushingForce`` from the
+  ground to the globe (:func:`log_tissue_expressions`; default ``tissue="log"``), or, with
+  ``tissue="fick"``, UPAT's law per coordinate (one ``ExpressionBasedCoordinateForce`` per
+  coordinate, :math:`Q_i = -k_1 q_i - k_3 q_i^3`). The two agree for a rotation about one
+  coordinate axis and differ at oblique gazes. Which is right is not measured: the
+  constants (UPAT v4, Filip et al. 2018: "physiological constants" of Robinson 1969 and
+  Collins et al. 1981, converted from g/deg and g/deg^3) and the stiffness data pineye uses
+  (Simonsz et al. 1986, horizontal passive stiffness; Simonsz 1984, cyclotorsion; Kang et
+  al. 2020, horizontal forced duction) were all taken along one axis from primary gaze, and
+  UPAT applied them per Fick coordinate without a fit at oblique gazes. No data set
+  here distinguishes the two extensions; pineye keeps the one that does not depend on a
+  choice of angles (log R is the same in Fick, Helmholtz or any other coordinates; a
+  per-coordinate law changes with the coordinate order) and both engines now state it;
 - **wrapping**: the globe is a wrap object on the globe body at the globe's geometric centre
   (``Patient.globe_centre``, zero unless the centre of rotation is offset; the body's origin
   is the joint, the centre of rotation; the body's mass centre is the geometric centre too):
@@ -38,7 +69,7 @@ What the file cannot carry, it states in its ``<credits>`` note:
 **Import** (:func:`import_osim`). A UPAT-style model — an eye body on a CustomJoint with those
 three rotations, six Millard2012 muscles named like UPAT's (``r_Lateral_Rectus`` ... or ``LR``),
 each with an origin and a pulley on the ground and an insertion on the eye, orbital tissue as
-odd cubic coordinate forces, the globe as a wrap ellipsoid (its translation on the eye body
+odd cubic coordinate forces (or pineye's own log-R bushing), the globe as a wrap ellipsoid (its translation on the eye body
 is the globe's geometric centre relative to the joint) — becomes a pineye patient URDF
 text that :func:`pineye.patient.load_patient_text` accepts. Wrapping is not stored (a patient
 file has no path choice: load it with ``paths="wrapped"``) and said so in the patient's
@@ -64,10 +95,11 @@ from importlib import resources
 from pathlib import Path
 from xml.sax.saxutils import escape
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, PatientFileError
-from ..model.forcelaw import force_law_name
+from ..model.forcelaw import force_law_name, reference_fibre_length
 from ..model.globe import project_radially, radial_distance_to_surface
 from ..model.paths import paths_name
 from ..model.patient import (
@@ -165,9 +197,56 @@ def _resolve(source):
                      f"{type(source).__name__}")
 
 
+TISSUE_LAWS = ("log", "fick")
+LOG_TISSUE_SUFFIX = "_orbital_tissue"
+
+
+def log_tissue_expressions(k1: float, k3: float) -> tuple[str, str, str]:
+    r"""pineye's orbital tissue law on log R as the three moment expressions of an OpenSim
+    ``ExpressionBasedBushingForce`` from the ground (frame 1) to the globe (frame 2).
+
+    The bushing measures the globe's rotation by body-fixed X-Y-Z angles
+    (:math:`R = R_x(\theta_x) R_y(\theta_y) R_z(\theta_z)`, ``theta_x`` ...) and applies
+    minus each expression as the generalized force on its angle (measured: OpenSim 4.6).
+    With :math:`w = \log R` (the rotation vector, head frame: :math:`w = \varphi\, v / (2
+    \sin\varphi)`, v = (R_32 - R_23, R_13 - R_31, R_21 - R_12), :math:`\varphi =
+    \arctan(|v|/2 / ((\mathrm{tr} R - 1)/2))`, below 90 deg) and the head-frame torque
+    :math:`\tau = -k_1 w - k_3 w^{\circ 3}` (N·m), the expressions are
+    :math:`N^T (k_1 w + k_3 w^{\circ 3})`, N = [e_x, R_x e_y, R_x R_y e_z] the angles'
+    axes in the ground frame: the generalized forces :math:`N^T \tau` of pineye's torque.
+    """
+    cx, sx, cy, sy, cz, sz = ("cos(theta_x)", "sin(theta_x)", "cos(theta_y)", "sin(theta_y)",
+                              "cos(theta_z)", "sin(theta_z)")
+    r = [[f"{cy}*{cz}", f"-{cy}*{sz}", f"{sy}"],
+         [f"({cx}*{sz}+{sx}*{sy}*{cz})", f"({cx}*{cz}-{sx}*{sy}*{sz})", f"(-{sx}*{cy})"],
+         [f"({sx}*{sz}-{cx}*{sy}*{cz})", f"({sx}*{cz}+{cx}*{sy}*{sz})", f"{cx}*{cy}"]]
+    v = [f"({r[2][1]}-{r[1][2]})", f"({r[0][2]}-{r[2][0]})", f"({r[1][0]}-{r[0][1]})"]
+    # |v|/2 = sin(phi), shifted by 1e-300 so that primary gaze gives the limit 1/(2 cos 0)
+    half_norm = f"(0.5*sqrt({v[0]}^2+{v[1]}^2+{v[2]}^2)+1e-300)"
+    cos_angle = f"(0.5*({r[0][0]}+{r[1][1]}+{r[2][2]}-1))"
+    factor = f"(atan({half_norm}/{cos_angle})/(2*{half_norm}))"
+    w = [f"({vi}*{factor})" for vi in v]
+    t = [f"({k1!r}*{wi}+{k3!r}*cube({wi}))" for wi in w]
+    return t[0], f"{cx}*{t[1]}+{sx}*{t[2]}", f"{sy}*{t[0]}-{sx}*{cy}*{t[1]}+{cx}*{cy}*{t[2]}"
+
+
+def lti_resting_lengths(patient, activations) -> np.ndarray:
+    """PathSpring resting lengths L_0 = L_p - F_0(a)/K (6,) m of the LTI law at activations a:
+    L_p = l_p l_opt + l_T the primary-gaze path length of the unoperated eye on the patient's
+    path choice, F_0(a) = F_max (f_A(l_p) a + s_P f_P(l_p)) (N), K (N/m)."""
+    p = patient
+    ref = np.asarray(reference_fibre_length(p))
+    l_opt = np.asarray(p.optimal_fibre_length)
+    reference_length = ref * l_opt + np.asarray(p.tendon_slack_length)
+    f_max = np.asarray(p.f_max)
+    f0 = f_max * (np.asarray(p.curves.active(jnp.asarray(ref))) * np.asarray(activations, float)
+                  + float(p.passive_scale) * np.asarray(p.curves.passive(jnp.asarray(ref))))
+    return reference_length - f0 / np.asarray(p.law.stiffness)
+
+
 def export_osim(source, path: str | Path | None = None, *, activations=None,
                 name: str | None = None, tissue_damping_nms_per_rad: float = 0.0,
-                wrapping: bool | None = None) -> str:
+                wrapping: bool | None = None, tissue: str = "log") -> str:
     """Write an OpenSim 4.x model of a pineye patient; return its XML text.
 
     source: a :class:`~pineye.patient.PatientModel`, a patient file path, or a
@@ -176,9 +255,13 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
     activations (default 0); tissue_damping_nms_per_rad: an optional viscous term
     -c·qdot (N·m·s/rad) on each coordinate for users who simulate dynamics (UPAT uses
     0.002; pineye is static and does not); wrapping: the paths wrap the globe (default: when
-    the patient's paths are wrapped, :mod:`pineye.model.paths`). See the module docstring
-    for what is exported.
+    the patient's paths are wrapped, :mod:`pineye.model.paths`); tissue: "log" (pineye's
+    law on log R, one ``ExpressionBasedBushingForce``: :func:`log_tissue_expressions`) or
+    "fick" (UPAT's law per coordinate, three ``ExpressionBasedCoordinateForce``). See the
+    module docstring for what is exported.
     """
+    if tissue not in TISSUE_LAWS:
+        raise InputError(f"tissue must be one of {', '.join(TISSUE_LAWS)}, got {tissue!r}")
     eye_name, side, p, pulley_mode = _resolve(source)
     wrap = paths_name(p) == "wrapped" if wrapping is None else bool(wrapping)
     name = name or eye_name
@@ -186,7 +269,8 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
     if a.shape != (6,) or not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > 1):
         raise InputError(f"activations must be six numbers in [0, 1], got {activations!r}")
     passive_scale = float(p.passive_scale)
-    if abs(passive_scale - 1.0) > 1e-12:
+    lti = force_law_name(p) == "lti"
+    if not lti and abs(passive_scale - 1.0) > 1e-12:
         raise InputError(
             f"passive force scale {passive_scale:g} has no Millard2012 equivalent (its passive "
             "curve has no force scale); export a patient with passive scale 1")
@@ -205,13 +289,31 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
     at_centre = _v(centre) if np.any(centre) else "0 0 0"
     body, joint, coords = BODY[side], JOINT[side], COORDINATES[side]
     prefix = SIDE_PREFIX[side]
+    if lti:
+        resting = lti_resting_lengths(p, a)
+        law_note = (
+            "Muscles: pineye's length-tension-innervation law T = F0(a) + K (L - L_p), "
+            "clamped at 0, as a PathSpring on each muscle's path: stiffness K, resting "
+            "length L_p - F0(a)/K for the activations " + _v(a) + " (LR MR SR IR SO IO); "
+            "F0(a) = F_max (f_A(l_p) a + s_P f_P(l_p)) at the primary-gaze fibre length l_p "
+            "(pineye's force-length table; pineye's clamp is smooth, of width "
+            f"{float(p.law.clamp_width)!r} N)")
+    else:
+        law_note = ("Muscles: Millard2012EquilibriumMuscle, rigid tendon, no pennation, no fibre "
+                    "damping, curve parameters of UPAT v4")
     note = (
         f"Exported by pineye from patient {name!r} ({side} eye). Units m, N, rad; ground = "
         "pineye's head frame at the globe centre (x anterior, y up, z to the subject's right). "
         f"Rotation R = Ry({coords[0]}) Rz({coords[1]}) Rx({coords[2]}) as in UPAT v4 ("
         f"{coords[0]} = minus pineye's raw Fick horizontal angle). "
-        f"Pulleys: FIXED at their primary-gaze positions (pineye's patient had {pulley_mode} "
-        "pulleys; active pulleys have no OpenSim equivalent here). Paths: "
+        + (f"Pulleys: FIXED at their primary-gaze positions (pineye's patient had {pulley_mode} "
+           "pulleys). " if pulley_mode != "active" else
+           "Pulleys: ACTIVE in pineye (Demer's rule: pulley i slides along its unit origin -> "
+           "pulley axis a_i by s_i with s_i a_i,x = sum_j C_ij (x of R I_j - x of I_j), C = "
+           + _v(np.asarray(p.pulley_coupling)) + " row by row, muscles LR MR SR IR SO IO); "
+           "written at their primary-gaze positions: place them per gaze (a MovingPathPoint "
+           "cannot state the rule, and would make the globe do the pulley's work). ")
+        + "Paths: "
         + ("origin -> pulley -> insertion, wrapping the globe where the straight segment would "
            "cut it (PathWrap on the globe's wrap object). " if wrap else
            "straight origin -> pulley -> insertion, no wrapping (the wrap object is the globe "
@@ -219,13 +321,14 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
         + ("" if not np.any(centre) else
            f"The wrap object and the mass centre sit at the globe's geometric centre "
            f"{_v(centre)} m from the joint, which is the measured centre of rotation. ") +
-        "Insertions as pineye holds them (projected onto the sclera). Orbital tissue: UPAT's law "
-        f"per coordinate, Q = -{k1!r}*q - {k3!r}*q^3 N m (pineye's default applies it to log R; "
-        "the two differ at oblique gazes). Muscles: Millard2012EquilibriumMuscle, rigid tendon, "
-        "no pennation, no fibre damping, curve parameters of UPAT v4"
-        + (" (pineye's Hill law; the patient's length-tension-innervation law adds a "
-           "parallel term K (L - L_p) that Millard2012 cannot state: it is NOT exported, so "
-           "this model is the patient's Hill-law twin)" if force_law_name(p) == "lti" else "")
+        "Insertions as pineye holds them. Orbital tissue: "
+        + (f"pineye's law on the rotation vector w = log R, torque -{k1!r}*w - {k3!r}*w^3 N m "
+           "(per head-frame axis), as an ExpressionBasedBushingForce ground -> globe whose "
+           "moment expressions are that torque's generalized forces on the bushing's X-Y-Z "
+           "angles (UPAT applies the same constants per coordinate; the two agree on the "
+           "coordinate axes and differ at oblique gazes). " if tissue == "log" else
+           f"UPAT's law per coordinate, Q = -{k1!r}*q - {k3!r}*q^3 N m (pineye's default "
+           "applies it to log R; the two differ at oblique gazes). ") + law_note
         + ". Geometry and mechanics: " + UPAT_V4_SOURCE + "."
     )
     mass = 0.0075
@@ -286,8 +389,11 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
     L.append('    <ForceSet name="forceset"><objects>')
     for i, m in enumerate(MUSCLES):
         mname = prefix + OPENSIM_MUSCLE[m]
-        L.append(f'      <Millard2012EquilibriumMuscle name="{mname}">')
-        L.append("        <min_control>0</min_control><max_control>1</max_control>")
+        if lti:
+            L.append(f'      <PathSpring name="{mname}">')
+        else:
+            L.append(f'      <Millard2012EquilibriumMuscle name="{mname}">')
+            L.append("        <min_control>0</min_control><max_control>1</max_control>")
         L.append('        <GeometryPath name="path"><PathPointSet><objects>')
         for label, frame, point in (("origin", "/ground", arrays["origin"][i]),
                                     ("pulley", "/ground", arrays["pulley"][i]),
@@ -300,6 +406,12 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
                      f"<wrap_object>{body}_globe</wrap_object><method>hybrid</method>"
                      "<range>-1 -1</range></PathWrap></objects><groups/></PathWrapSet>")
         L.append("        </GeometryPath>")
+        if lti:
+            L.append(f"        <resting_length>{_n(resting[i])}</resting_length>")
+            L.append(f"        <stiffness>{_n(p.law.stiffness[i])}</stiffness>")
+            L.append("        <dissipation>0</dissipation>")
+            L.append("      </PathSpring>")
+            continue
         L.append(f"        <max_isometric_force>{_n(arrays['f_max'][i])}</max_isometric_force>")
         L.append(f"        <optimal_fiber_length>{_n(arrays['optimal_fibre_length'][i])}"
                  "</optimal_fiber_length>")
@@ -319,7 +431,17 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
                  + "</FiberForceLengthCurve>")
         L.append("      </Millard2012EquilibriumMuscle>")
     damping = f"-{c!r}*qdot" if c > 0 else ""
-    for cname in coords:
+    if tissue == "log":
+        mx, my, mz = log_tissue_expressions(k1, k3)
+        L.append(f'      <ExpressionBasedBushingForce name="{body}{LOG_TISSUE_SUFFIX}">'
+                 "<socket_frame1>/ground</socket_frame1>"
+                 f"<socket_frame2>/bodyset/{body}</socket_frame2>"
+                 f"<Mx_expression>{mx}</Mx_expression><My_expression>{my}</My_expression>"
+                 f"<Mz_expression>{mz}</Mz_expression><Fx_expression>0</Fx_expression>"
+                 "<Fy_expression>0</Fy_expression><Fz_expression>0</Fz_expression>"
+                 f"<rotational_damping>{c!r} {c!r} {c!r}</rotational_damping>"
+                 "</ExpressionBasedBushingForce>")
+    for cname in (coords if tissue == "fick" else ()):
         L.append(f'      <ExpressionBasedCoordinateForce name="{cname}_tissue">'
                  f"<coordinate>{cname}</coordinate>"
                  f"<expression>-{k1!r}*q-{k3!r}*q^3{damping}</expression>"
@@ -507,7 +629,7 @@ def import_osim(source, out: str | Path | None = None, *, side: str = "right",
     # --- muscles
     prefix = SIDE_PREFIX[side]
     found: dict[str, MuscleSpec] = {}
-    all_muscle_tags = ("Millard2012EquilibriumMuscle", "Millard2012AccelerationMuscle",
+    all_muscle_tags = ("Millard2012EquilibriumMuscle", "Millard2012AccelerationMuscle", "PathSpring",
                        "Thelen2003Muscle", "DeGrooteFregly2016Muscle", "RigidTendonMuscle",
                        "McKibbenActuator", "Schutte1993Muscle_Deprecated")
     wrapped = []
@@ -607,6 +729,22 @@ def import_osim(source, out: str | Path | None = None, *, side: str = "right",
                 damped.append(el.get("name"))
     if damped:
         notes.append(f"viscous terms of {', '.join(damped)} dropped (pineye is static)")
+    tissue_law = "fick"
+    bushing = next((el for el in model.iter("ExpressionBasedBushingForce")
+                    if el.get("name") == body_name + LOG_TISSUE_SUFFIX), None)
+    if not laws and bushing is not None:  # pineye's own export: the law on log R
+        mx = _child_text(bushing, "Mx_expression", "") or ""
+        found_k = re.match(r"^\(([0-9.eE+-]+)\*", mx), re.search(r"\+([0-9.eE+-]+)\*cube\(", mx)
+        try:
+            k1_, k3_ = float(found_k[0].group(1)), float(found_k[1].group(1))
+        except (AttributeError, TypeError, ValueError):
+            raise PatientFileError(f"{where}: cannot read the tissue law of {bushing.get('name')!r}") from None
+        if (tuple(_child_text(bushing, f"{a}_expression", "") for a in ("Mx", "My", "Mz"))
+                != log_tissue_expressions(k1_, k3_)):
+            raise PatientFileError(f"{where}: {bushing.get('name')!r} is not pineye's orbital "
+                                   "tissue law on log R")
+        laws = {c: (k1_, k3_) for c in joint_coords}
+        tissue_law = "log"
     if set(laws) != set(joint_coords):
         raise PatientFileError(
             f"{where}: orbital tissue forces on {sorted(laws)}; pineye needs an "
@@ -615,7 +753,8 @@ def import_osim(source, out: str | Path | None = None, *, side: str = "right",
     if np.ptp(k[:, 0]) > 1e-12 * abs(k[0, 0]) + 1e-18 or np.ptp(k[:, 1]) > 1e-12 * abs(k[0, 1]) + 1e-18:
         raise PatientFileError(f"{where}: tissue constants differ between coordinates {k.tolist()}; "
                                "pineye's orbital tissue has one k1 and one k3")
-    notes.append("orbital tissue read per Fick coordinate (UPAT); pineye applies it to log R")
+    notes.append("orbital tissue read per Fick coordinate (UPAT); pineye applies it to log R"
+                 if tissue_law == "fick" else "orbital tissue on log R, as pineye's")
     notes.append("pulleys " + ("given pineye's Demer rule" if active_pulleys
                                else "fixed, as in the source model"))
     credits = _child_text(model, "publications") or _child_text(model, "credits") or ""

@@ -47,9 +47,23 @@ class EngineState:
 
 
 class OpenSimEye:
-    """One eye in OpenSim, evaluated statically (see the module docstring)."""
+    r"""One eye in OpenSim, evaluated statically (see the module docstring).
 
-    def __init__(self, text_or_path):
+    The muscles are Millard2012 muscles (the Hill law; activations set on the state) or
+    PathSprings (pineye's LTI law, :func:`pineye.interop.opensim.export_osim`: the
+    activations are in the resting lengths; pass ``resting_lengths`` (activations -> (6,) m,
+    e.g. :func:`pineye.interop.opensim.lti_resting_lengths` of the patient) to evaluate other
+    activations than the file's). ``pulley_coupling`` (6, 6): active pulleys by the rule the
+    export states (:mod:`pineye.model.pulley`'s, evaluated here from OpenSim's kinematics):
+    before each evaluation pulley i (path point 1, on the ground) is placed at
+    :math:`P_{i,0} + s_i \hat a_i`, :math:`\hat a_i` the unit origin -> pulley axis of the
+    file's points, :math:`s_i \hat a_{i,x} = \sum_j C_{ij} (x_j(q) - x_j(0))`, x_j the
+    ground x of insertion j as OpenSim places it (held fixed where
+    :math:`|\hat a_{i,x}| \le 10^{-3}`). The pulley is a fixed point of the ground at each
+    gaze: its reaction is on the orbit, not the globe.
+    """
+
+    def __init__(self, text_or_path, *, pulley_coupling=None, resting_lengths=None):
         import opensim as osim
 
         self._osim = osim
@@ -59,18 +73,82 @@ class OpenSimEye:
             raise SolverError("the OpenSim model has fewer than three coordinates")
         self.coordinates = [cs.get(i) for i in range(3)]
         muscles = self.model.getMuscles()
-        self.muscles = [osim.Millard2012EquilibriumMuscle.safeDownCast(muscles.get(i))
-                        for i in range(muscles.getSize())]
+        if muscles.getSize():
+            self.kind = "millard"
+            self.muscles = [osim.Millard2012EquilibriumMuscle.safeDownCast(muscles.get(i))
+                            for i in range(muscles.getSize())]
+        else:
+            self.kind = "spring"
+            forces = self.model.getForceSet()
+            self.muscles = [osim.PathSpring.safeDownCast(forces.get(i))
+                            for i in range(forces.getSize())
+                            if osim.PathSpring.safeDownCast(forces.get(i)) is not None]
+        self._resting = resting_lengths
+        self._points = [osim.GeometryPath.safeDownCast(self._path(mu)).getPathPointSet()
+                        for mu in self.muscles]
+        self._coupling = None if pulley_coupling is None else np.asarray(pulley_coupling, float)
+        if self._coupling is not None and np.any(self._coupling):
+            self._setup_pulleys()
+        else:
+            self._coupling = None
         self.solver = osim.InverseDynamicsSolver(self.model)
         self._udot = osim.Vector(self.model.getNumSpeeds(), 0.0)
 
+    def _path(self, mu):
+        return mu.getPath() if self.kind == "spring" else mu.getGeometryPath()
+
+    def _point(self, i, k):
+        return self._osim.PathPoint.safeDownCast(self._points[i].get(k))
+
+    def _setup_pulleys(self):
+        loc = lambda v: np.array([v.get(0), v.get(1), v.get(2)])  # noqa: E731
+        self._origin = np.array([loc(self._point(i, 0).get_location())
+                                 for i in range(len(self.muscles))])
+        self._pulley0 = np.array([loc(self._point(i, 1).get_location())
+                                  for i in range(len(self.muscles))])
+        self._insertion = np.array([loc(self._point(i, 2).get_location())
+                                    for i in range(len(self.muscles))])
+        self._body = self._point(0, 2).getParentFrame()
+        axis = self._pulley0 - self._origin
+        self._axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+        self._x0 = self._insertion_x()
+
+    def _insertion_x(self):
+        s, V = self.state, self._osim.Vec3
+        self.model.realizePosition(s)
+        return np.array([self._body.findStationLocationInGround(s, V(*map(float, p))).get(0)
+                         for p in self._insertion])
+
+    def pulley_positions(self) -> np.ndarray:
+        """The pulley points (6, 3) m at the state's coordinates (the rule of the class
+        docstring); the primary-gaze points for fixed pulleys."""
+        if self._coupling is None:
+            loc = lambda v: np.array([v.get(0), v.get(1), v.get(2)])  # noqa: E731
+            return np.array([loc(self._point(i, 1).get_location())
+                             for i in range(len(self.muscles))])
+        shift = self._coupling @ (self._insertion_x() - self._x0)
+        ax = self._axis[:, 0]
+        movable = np.abs(ax) > 1e-3
+        slide = np.where(movable, shift / np.where(movable, ax, 1.0), 0.0)
+        return self._pulley0 + slide[:, None] * self._axis
+
     def _set(self, q, activations):
         s = self.state
+        a = np.asarray(activations, dtype=float)
         for c, value in zip(self.coordinates, np.asarray(q, dtype=float)):
             c.setValue(s, float(value), False)
             c.setSpeedValue(s, 0.0)
-        for mu, a in zip(self.muscles, np.asarray(activations, dtype=float)):
-            mu.setActivation(s, float(a))
+        if self._coupling is not None:
+            for i, p in enumerate(self.pulley_positions()):
+                self._point(i, 1).setLocation(self._osim.Vec3(*map(float, p)))
+            for c, value in zip(self.coordinates, np.asarray(q, dtype=float)):
+                c.setValue(s, float(value), False)  # the paths see the moved points
+        if self.kind == "millard":
+            for mu, x in zip(self.muscles, a):
+                mu.setActivation(s, float(x))
+        elif self._resting is not None:
+            for mu, x in zip(self.muscles, np.asarray(self._resting(a), dtype=float)):
+                mu.setRestingLength(float(x))
         self.model.realizeDynamics(s)
 
     def net_generalized_force(self, q, activations) -> np.ndarray:
@@ -85,6 +163,9 @@ class OpenSimEye:
         s = self.state
         rows = []
         for mu in self.muscles:
+            if self.kind == "spring":  # a PathSpring has no fibre: its tension only
+                rows.append([mu.getLength(s), np.nan, np.nan, np.nan, np.nan, mu.getTension(s)])
+                continue
             rows.append([mu.getLength(s), mu.getFiberLength(s), mu.getNormalizedFiberLength(s),
                          mu.getActiveForceLengthMultiplier(s), mu.getPassiveForceMultiplier(s),
                          mu.getTendonForce(s)])
@@ -148,7 +229,8 @@ GAZES_DEG = ((0, 0, 0), (15, 0, 0), (-15, 0, 0), (0, 15, 0), (0, -15, 0), (0, 0,
 PASSIVE_FLOOR = 0.005
 
 
-def agreement(patient_model, eye: OpenSimEye, activations, gazes_deg=GAZES_DEG) -> list[dict]:
+def agreement(patient_model, eye: OpenSimEye, activations, gazes_deg=GAZES_DEG,
+              tissues=("fick", "log")) -> list[dict]:
     """Per gaze, the largest relative difference pineye vs OpenSim of each compared quantity.
 
     Lengths, force factors and tendon forces: max over muscles of |Δ|/|OpenSim|
@@ -166,7 +248,7 @@ def agreement(patient_model, eye: OpenSimEye, activations, gazes_deg=GAZES_DEG) 
         q = np.asarray(coordinates_from_clinical(np.radians(g), side))
         o = eye.evaluate(q, activations)
         row = {"gaze_deg": tuple(g)}
-        for tissue in ("fick", "log"):
+        for tissue in tissues:
             p = pineye_state(patient_model.patient, q, activations, tissue)
             dQ = np.linalg.norm(p.net_generalized_force - o.net_generalized_force)
             scale = np.linalg.norm(o.net_generalized_force)
@@ -175,13 +257,16 @@ def agreement(patient_model, eye: OpenSimEye, activations, gazes_deg=GAZES_DEG) 
                                      * np.linalg.norm(o.moment_arm, axis=1)))
             row[f"torque_{tissue}"] = dQ / scale
             row[f"torque_{tissue}_nmm"] = dQ * 1e3
-        rel = lambda a, b: float(np.max(np.abs(a - b) / np.abs(b)))  # noqa: E731
+        def rel(a, b):  # nan where OpenSim does not state the quantity (a PathSpring)
+            return float(np.max(np.abs(a - b) / np.abs(b))) if np.all(np.isfinite(b)) else np.nan
+
         row["path_length"] = rel(p.path_length, o.path_length)
         row["fibre_length"] = rel(p.fibre_length, o.fibre_length)
         row["active_factor"] = rel(p.active_factor, o.active_factor)
         big = o.passive_factor > PASSIVE_FLOOR
         row["passive_factor"] = (rel(p.passive_factor[big], o.passive_factor[big])
-                                 if np.any(big) else 0.0)
+                                 if np.any(big) else
+                                 (np.nan if np.any(np.isnan(o.passive_factor)) else 0.0))
         row["tendon_force"] = rel(p.tendon_force, o.tendon_force)
         row["moment_arm"] = float(np.max(np.abs(p.moment_arm - o.moment_arm)
                                          / np.linalg.norm(o.moment_arm, axis=1, keepdims=True)))
@@ -200,6 +285,7 @@ def format_agreement(title: str, rows: list[dict]) -> str:
     for r in rows:
         g = "(%+d, %+d, %+d)" % r["gaze_deg"]
         lines.append(f"{g:<28}" + "".join(f"{r[c]:>15.2e}" for c in COLUMNS))
-    worst = {c: max(r[c] for r in rows) for c in COLUMNS}
+    worst = {c: np.nanmax([r[c] for r in rows]) if not all(np.isnan(r[c]) for r in rows)
+             else np.nan for c in COLUMNS}
     lines.append(f"{'max':<28}" + "".join(f"{worst[c]:>15.2e}" for c in COLUMNS))
     return "\n".join(lines)
