@@ -129,7 +129,7 @@ def test_six_default_plans_replayed_in_opensim(default_eye):
             q0 = coordinates_from_clinical(np.radians((math.degrees(math.atan(shipped / 100)), 0, 0)))
             q_same = pineye_fick_equilibrium(eye_p, a, q0)
             eye = base if r_mm == 0.0 else opensim_eye(eye_p, a)
-            q_os = eye.equilibrium(a, q0=q0)  # from the shipped answer, not the same-law one
+            q_os = eye.equilibrium(a, q0=q_same)  # from the UPAT-law answer: a real solve
             h_same = _pd(np.asarray(clinical_from_coordinates(q_same))[0])
             h_os = _pd(np.asarray(clinical_from_coordinates(q_os))[0])
             d, t = abs(h_os - shipped), abs(h_same - shipped)
@@ -164,7 +164,7 @@ def test_nine_gaze_of_25_pd_exotropia_in_opensim(default_eye):
         for k in range(len(positions)):
             q0 = coordinates_from_clinical(shipped[k], pm.side)
             q_same = pineye_fick_equilibrium(e.eye, acts[k], q0)
-            q_os = eye.equilibrium(acts[k], q0=q0)
+            q_os = eye.equilibrium(acts[k], q0=q_same)
             same = np.asarray(clinical_from_coordinates(q_same, pm.side))
             os_ = np.asarray(clinical_from_coordinates(q_os, pm.side))
             d = float(np.max(np.abs(_pd(os_[:2]) - _pd(shipped[k][:2]))))
