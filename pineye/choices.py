@@ -8,9 +8,11 @@ choices without importing the model (JAX, Pinocchio) behind them.
 """
 
 FORCE_LAWS = ("lti", "hill")  # the muscle force laws (pineye.model.forcelaw)
+DEFAULT_FORCE_LAW = "lti"
 OBJECTIVES = ("activation", "recruitment")  # the activation QP's objectives
 PULLEYS = ("active", "fixed")  # pulleys that follow the gaze (Kono, Clark & Demer 2002) or held at primary
 PATHS = ("straight", "wrapped")  # muscle paths (pineye.model.paths)
+DEFAULT_PATHS = "straight"
 PATHOLOGIES = ("comitant", "overacting", "paretic")  # what explains a deviation
 DEFAULT_PATHOLOGY = "comitant"
 PROCEDURES = ("unilateral", "bilateral", "recess-resect")
@@ -18,5 +20,5 @@ DEFAULT_DRAWS = 1000  # drawn eyes of a plan's uncertainty
 DEFAULT_SEED = 0
 DEFAULT_WINDOW_MM = 2.5  # the dose window of the decision table (mm either side)
 
-__all__ = ["FORCE_LAWS", "OBJECTIVES", "PULLEYS", "PATHS", "PATHOLOGIES", "DEFAULT_PATHOLOGY",
+__all__ = ["FORCE_LAWS", "DEFAULT_FORCE_LAW", "DEFAULT_PATHS", "OBJECTIVES", "PULLEYS", "PATHS", "PATHOLOGIES", "DEFAULT_PATHOLOGY",
            "PROCEDURES", "DEFAULT_DRAWS", "DEFAULT_SEED", "DEFAULT_WINDOW_MM"]

@@ -38,8 +38,7 @@ import jax.numpy as jnp
 
 from ..errors import InputError
 
-from ..choices import FORCE_LAWS  # noqa: E402  ("lti", "hill")
-DEFAULT_FORCE_LAW = "lti"
+from ..choices import DEFAULT_FORCE_LAW, FORCE_LAWS  # noqa: E402  ("lti", "hill"); "lti"
 LTI_FILE = "force_law_lti.json"
 
 

@@ -32,8 +32,7 @@ import jax.numpy as jnp
 from ..errors import InputError
 from .wrapping import section_path
 
-from ..choices import PATHS  # noqa: E402  ("straight", "wrapped")
-DEFAULT_PATHS = "straight"
+from ..choices import DEFAULT_PATHS, PATHS  # noqa: E402  ("straight", "wrapped"); "straight"
 
 
 def check_paths(name) -> str:
