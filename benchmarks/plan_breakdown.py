@@ -42,11 +42,18 @@ def main(n: int = 30) -> None:
     names = [n_ for n_ in ("resolve_tone", "check_solver_input", "resolve_patient",
                            "healthy_activations", "explain_deviation", "comitant_command",
                            "fit_planned_recession", "simulate_recessions",
-                           "plan_for_pathology", "plan_compiled") if hasattr(P, n_)]
+                           "plan_for_pathology", "plan_compiled", "plan_reference",
+                           "read_recession_fit", "_read_simulations", "_assemble_plan") if hasattr(P, n_)]
     originals = {name: wrap(P, name) for name in names}
     for name in ("jit_simulate_recessions", "jit_recession_chord"):
         if hasattr(P, name):
             originals[name] = wrap(P, name, block=True)
+    try:
+        import pineye.surgery.planner as planner
+
+        wrap(planner, "jit_plan_program", "jit_plan_program (one program)", block=True)
+    except ImportError:  # before the compiled planner
+        pass
     # count eager primitive dispatches
     from jax._src import dispatch
     eager = [0]

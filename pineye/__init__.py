@@ -22,7 +22,7 @@ JAX's configuration does).
 
 from importlib import import_module
 
-from .errors import InputError, NoSolutionError, PatientFileError, PineyeError, SolverError
+from .errors import InputError, NoSolutionError, PatientFileError, PineyeError, SolverError, Status
 
 from .version import __version__
 
@@ -35,6 +35,8 @@ _LAZY = {
     "MUSCLES": "pineye.model.patient",
     "generate_patient": "pineye.model.variants",
     "write_patient_file": "pineye.model.variants",
+    # the model options (one frozen object: pulleys, pathology, force law, ...)
+    "ModelOptions": "pineye.options",
     # planning
     "plan": "pineye.surgery.planning",
     "simulate": "pineye.surgery.planning",
@@ -63,7 +65,7 @@ _LAZY = {
 }
 
 __all__ = ["__version__", "PineyeError", "InputError", "PatientFileError", "NoSolutionError",
-           "SolverError", *_LAZY]
+           "SolverError", "Status", *_LAZY]
 
 
 def __getattr__(name: str):

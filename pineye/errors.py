@@ -9,14 +9,47 @@ all. The kinds tell a caller what to do without matching message text:
   :class:`InputError`).
 - :class:`NoSolutionError`: the input is valid but the model has no answer (no force of the
   muscle explains the deviation, no recession within the search range corrects it, no stable
-  equilibrium gaze). It carries ``reason``, ``value`` and ``bound`` as attributes; the
-  command line exits with status 3.
+  equilibrium gaze). It carries ``status`` (the
+  :class:`Status` of the solve that had no answer), ``solver`` (which
+  solve: "equilibrium", "force_ratio", "comitant", "recession", "measured_fit", ...),
+  ``value`` and ``bound`` as attributes; the command line exits with status 3.
 - :class:`SolverError`: a numerical failure (a QP or Newton solve that did not converge where
   it should). It is a bug, or an edge the tests should own; the command line lets it show
   its traceback.
 """
 
 from __future__ import annotations
+
+import enum
+
+
+class Status(enum.IntEnum):
+    """How an iterative solve ended (the codes of ``SolverResult.status``)."""
+
+    CONVERGED = 0  #: the tolerance was met (and, for an equilibrium, the gaze is stable)
+    MAX_ITERATIONS = 1  #: the iteration limit was reached before the tolerance
+    DIVERGED = 2  #: the iterate became non-finite
+    UNSTABLE = 3  #: an equilibrium met its tolerance but is unstable (sym(J) not < 0)
+    AT_BOUND = 4  #: the solution is pinned at a bound of the search range: none inside it
+    INNER_FAILED = 5  #: an inner solve (an equilibrium, a QP) did not converge
+    NOT_IDENTIFIABLE = 6  #: the data do not determine the parameters (a fit's sensitivity)
+    INFEASIBLE = 7  #: no candidate satisfies the constraints (no valid draw, no better fit)
+
+    @property
+    def message(self) -> str:
+        return _MESSAGES[self]
+
+
+_MESSAGES = {
+    Status.CONVERGED: "converged",
+    Status.MAX_ITERATIONS: "did not converge within the iteration limit",
+    Status.DIVERGED: "diverged (non-finite iterate)",
+    Status.UNSTABLE: "found an unstable equilibrium",
+    Status.AT_BOUND: "has no solution inside its search range",
+    Status.INNER_FAILED: "lost its inner equilibrium or QP solve",
+    Status.NOT_IDENTIFIABLE: "cannot identify its parameters from the data",
+    Status.INFEASIBLE: "has no candidate satisfying its constraints",
+}
 
 
 class PineyeError(Exception):
@@ -31,18 +64,39 @@ class PatientFileError(InputError):
     """A patient file that cannot describe a physical eye; the message names the problem."""
 
 
+# The tags of the first NoSolutionError (a free-form ``reason``), read as a Status by name:
+# code that still passes ``reason=`` keeps working and gets the status its tag meant.
+_STATUS_OF_REASON = {
+    "force_ratio_bound": "AT_BOUND", "recession_range": "AT_BOUND",
+    "fit_at_bound": "AT_BOUND", "resection_overcorrects": "AT_BOUND",
+    "pathology_not_converged": "MAX_ITERATIONS", "no_equilibrium": "MAX_ITERATIONS",
+    "equilibrium_diverged": "DIVERGED", "unstable_equilibrium": "UNSTABLE",
+    "no_stable_equilibrium": "UNSTABLE", "fit_no_equilibrium": "INNER_FAILED",
+    "not_identifiable": "NOT_IDENTIFIABLE", "no_candidate": "INFEASIBLE",
+    "no_valid_draw": "INFEASIBLE", "calibration_not_better": "INFEASIBLE",
+}
+
+
 class NoSolutionError(PineyeError):
     """The model has no answer for valid input.
 
-    Attributes: ``reason`` (a short machine-readable tag, e.g. ``"force_ratio_bound"``,
-    ``"recession_range"``, ``"no_stable_equilibrium"``), ``value`` (what was asked, e.g. the
-    deviation in PD, or None) and ``bound`` (the limit that was reached, e.g. the largest
-    deviation the muscle explains, or None).
+    Attributes: ``status`` (a :class:`Status`: how the solve ended,
+    e.g. ``Status.AT_BOUND`` when no force ratio or recession in the search range explains
+    the deviation, ``Status.UNSTABLE`` for an unstable equilibrium gaze), ``solver`` (the
+    solve that had no answer), ``value`` (what was asked, e.g. the deviation in PD, or None)
+    and ``bound`` (the limit that was reached, e.g. the largest deviation the muscle
+    explains, or None). ``reason`` is ``"<solver>_<status>"`` in lower case (e.g.
+    ``"force_ratio_at_bound"``) unless a legacy tag was given.
     """
 
-    def __init__(self, message: str, *, reason: str, value=None, bound=None):
+    def __init__(self, message: str, *, status=None, solver: str | None = None,
+                 reason: str | None = None, value=None, bound=None):
         super().__init__(message)
-        self.reason = reason
+        if status is None:
+            status = Status[_STATUS_OF_REASON.get(reason, "INFEASIBLE")]
+        self.status = Status(status)
+        self.solver = solver or (reason or "model")
+        self.reason = reason or f"{self.solver}_{self.status.name.lower()}"
         self.value = value
         self.bound = bound
 
@@ -51,4 +105,4 @@ class SolverError(PineyeError, RuntimeError):
     """A numerical solver failed where it should not (a bug or an untested edge)."""
 
 
-__all__ = ["PineyeError", "InputError", "PatientFileError", "NoSolutionError", "SolverError"]
+__all__ = ["Status", "PineyeError", "InputError", "PatientFileError", "NoSolutionError", "SolverError"]

@@ -47,7 +47,7 @@ def exo25_overacting():
 def healthy_case(exo25):
     """The same eye without pathology: force ratio 1, no surgery."""
     e = exo25.patient_eye
-    eye = EyeCase("patient", e.model, "LR", 1.0, 0.0, e.primary_activations)
+    eye = EyeCase("patient", e.model, "LR", 1.0, 0.0, e.primary_activations, "overacting")
     return Case("exo", 0.0, (eye,), exo25.alpha, exo25.tone, exo25.solver)
 
 

@@ -9,7 +9,7 @@ from pineye.solvers.equilibrium import equilibrium, require_stable, torque_and_j
 from pineye.surgery.pathology import with_force_ratio
 from pineye.model.plant import net_torque
 from pineye.model.rotations import fick_from_rotation
-from pineye.errors import NoSolutionError, PineyeError
+from pineye.errors import NoSolutionError, PineyeError, Status
 
 _eq = jax.jit(equilibrium)
 LR = jnp.eye(6)[0]
@@ -91,7 +91,8 @@ def test_unstable_equilibrium_is_reported(patient, healthy_activations):
     assert bool(eq.converged) and not bool(eq.stable)  # a balance, and an unstable one
     with pytest.raises(NoSolutionError, match="unstable") as err:
         require_stable(eq)
-    assert err.value.reason == "unstable_equilibrium" and err.value.value >= 0.0
+    assert err.value.status == Status.UNSTABLE and err.value.solver == "equilibrium"
+    assert err.value.value >= 0.0
 
 
 def test_non_convergence_is_reported(patient):

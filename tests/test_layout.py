@@ -12,7 +12,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "pineye"
 # A module may import from its own layer or below (rank <=); interop sits on the model.
 RANK = {"errors": 0, "units": 0, "version": 0, "datafiles": 0, "checks": 1, "model": 2,
-        "interop": 3, "solvers": 3, "surgery": 4, "clinical": 5, "studies": 5, "cli": 7,
+        "interop": 3, "solvers": 3, "surgery": 4, "options": 4, "clinical": 5, "studies": 5, "cli": 7,
         "web": 8}
 
 

@@ -14,7 +14,7 @@ from pineye.surgery.pathology import fit_force_ratio, horizontal_deviation, with
 from pineye.surgery.planning import plan, simulate
 from pineye.surgery.recession import primary_torque_after, recessed
 from pineye.solvers.equilibrium import equilibrium
-from pineye.errors import NoSolutionError, PineyeError
+from pineye.errors import NoSolutionError, PineyeError, Status
 
 LR, MR = jnp.eye(6)[0], jnp.eye(6)[1]
 
@@ -163,7 +163,8 @@ def test_any_deviation_and_patient_gives_a_plan_or_a_clear_error(patient_model, 
     except NoSolutionError as exc:
         # Only a large deviation may lack an answer (the unperturbed eye explains ~47 PD),
         # and only for a stated reason, with the limit reached.
-        assert pd > 30 and exc.reason in ("force_ratio_bound", "recession_range"), exc
+        assert pd > 30 and exc.status == Status.AT_BOUND, exc
+        assert exc.solver in ("force_ratio", "recession"), exc
         assert exc.bound is not None
         return
     text = result.to_json()

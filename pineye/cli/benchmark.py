@@ -192,7 +192,7 @@ def measure_warm_plans(n: int, lo: float = 15.0, hi: float = 35.0) -> dict:
         p = planning.plan(float(d), "exo")
         walls.append(time.perf_counter() - t)
         for s in STEPS:
-            steps[s].append(p.steps[s]["wall_time_s"])
+            steps[s].append(p.steps[s]["wall_time_s"] or 0.0)  # None: inside one program
             iterations[s].append(p.steps[s]["iterations"])
     total = sum(walls)
     share = {s: sum(steps[s]) / total for s in STEPS}
@@ -271,7 +271,8 @@ def measure_baseline(n: int, lo: float = 15.0, hi: float = 35.0, cost_batch: int
     for d in (np.linspace(lo, hi, n) if n > 1 else np.array([25.0])):
         d = float(d)
         p = planning.plan(d, "exo", pathology="overacting")  # the baseline's pathology
-        grad_s = sum(p.steps[s]["wall_time_s"] for s in ("activation", "pathology", "recession"))
+        grad_s = sum(p.steps[s]["wall_time_s"] or 0.0
+                     for s in ("activation", "pathology", "recession", "program") if s in p.steps)
         b = baseline.baseline_plan(d, "exo")
         work = baseline.gradient_pipeline_work(
             pm.patient, jnp.asarray([p.healthy_activations[m] for m in p.healthy_activations]),

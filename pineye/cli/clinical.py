@@ -226,11 +226,13 @@ def cmd_procedure(args) -> str:
 def cmd_simulate(args) -> str:
     from ..surgery.planning import simulate
 
+    from ..options import ModelOptions
+
     s = simulate(args.recession, args.deviation, args.kind, muscle=args.muscle,
-                 patient=args.patient, cap_mm=args.cap, pulleys=args.pulleys,
-                 calibration=args.calibration, pathology=args.pathology,
-                 force_law=args.force_law, objective=args.objective,
-                 paths=args.paths)
+                 patient=args.patient, cap_mm=args.cap,
+                 options=ModelOptions.from_mapping(
+                     {k: getattr(args, k, None) for k in ("pulleys", "calibration", "pathology",
+                                                         "force_law", "objective", "paths")}))
     return s.to_json(indent=2) if args.json else format_simulation(s)
 
 
@@ -309,12 +311,12 @@ def plan_command(args) -> str:
 
     p = measured_plan(args)  # the plan for the pathology fitted to --measurements, if given
     if p is None:
+        from ..options import ModelOptions
+
         p = plan(args.deviation, args.kind, muscle=args.muscle, patient=args.patient,
-                 cap_mm=args.cap, pulleys=args.pulleys, calibration=args.calibration,
-                 pathology=getattr(args, "pathology", "comitant"),
-                 force_law=getattr(args, "force_law", None),
-                 objective=getattr(args, "objective", None),
-                 paths=getattr(args, "paths", None))
+                 cap_mm=args.cap, options=ModelOptions.from_mapping(
+                     {k: getattr(args, k, None) for k in ("pulleys", "calibration", "pathology",
+                                                         "force_law", "objective", "paths")}))
     _, d, text = unilateral_outputs(p, lateral_deg=lateral)
 
     extra_json, extra_text = decision_outputs(args, p)

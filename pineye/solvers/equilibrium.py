@@ -25,25 +25,31 @@ import jax.numpy as jnp
 from ..model.plant import net_torque
 from ..model.rotations import exp_so3, fick_from_rotation, hat, orthonormalise
 from ..errors import NoSolutionError
+from .result import TOLERANCES, SolverResult, Status, first_status
 
-TORQUE_TOLERANCE_NM = 1e-13  # ~1e-11 rad of gaze at the plant's ~1e-2 N·m/rad stiffness
-MAX_ITERATIONS = 60
+TORQUE_TOLERANCE_NM = TOLERANCES.torque_nm  # ~1e-11 rad of gaze at ~1e-2 N·m/rad stiffness
 MAX_STEP_RAD = 0.15
 
 
-class Equilibrium(NamedTuple):
-    """Result of the equilibrium solve (arrays, so that it can be jitted and vmapped)."""
+class EquilibriumInfo(NamedTuple):
+    """The equilibrium solve's extras (``aux`` of its :class:`SolverResult`, whose
+    ``value`` is the rotation (3, 3) globe -> head, read also as ``rotation``, and whose
+    ``residual`` is |tau_net| there in N·m, read also as ``residual_nm``). Status:
+    CONVERGED (residual <= tolerance, stable), UNSTABLE (residual <= tolerance, sym(J) has
+    an eigenvalue >= 0), MAX_ITERATIONS, DIVERGED (non-finite)."""
 
-    rotation: jax.Array  # (3, 3) globe -> head at equilibrium
-    residual_nm: jax.Array  # |tau_net| at the returned rotation (N·m)
-    iterations: jax.Array  # Newton iterations used
-    converged: jax.Array  # bool: residual below TORQUE_TOLERANCE_NM
     max_stiffness_eigenvalue: jax.Array  # largest eigenvalue of sym(J) (N·m/rad); < 0 stable
     jacobian: jax.Array  # (3, 3) torque Jacobian J at the returned rotation (N·m/rad)
+    value_name = "rotation"
+    residual_name = "residual_nm"
 
     @property
     def stable(self):
         return self.max_stiffness_eigenvalue < 0
+
+
+#: The equilibrium's result type: a :class:`~pineye.solvers.result.SolverResult`.
+Equilibrium = SolverResult
 
 
 
@@ -64,25 +70,36 @@ def max_stiffness_eigenvalue(J):
 
 
 def _newton(activations, patient, R0, tolerance=TORQUE_TOLERANCE_NM):
+    """Newton on SO(3) (module docstring). Each pass evaluates tau and J at R and, unless R
+    has converged (or the iteration limit is reached, or tau is not finite), steps: one
+    evaluation site in the loop, so the compiled program holds one copy of the torque and
+    its Jacobian (the loop of 'evaluate, then step while not converged' with the evaluation
+    repeated before it compiled twice as large). The iterate, the residual and the count of
+    steps are those of that loop. Own loop rather than optimistix.Newton: the step is a
+    rotation (exp map, orthonormalised) with a trust cap, and the stability test needs J."""
+
     def cond(state):
-        _, tau, _, k = state
-        norm = jnp.linalg.norm(tau)
-        return (norm > tolerance) & (k < MAX_ITERATIONS) & jnp.isfinite(norm)
+        return ~state[4]
 
     def body(state):
-        R, tau, J, k = state
+        R, _, _, k, _ = state
+        tau, J = torque_and_jacobian(R, activations, patient)
+        norm = jnp.linalg.norm(tau)
+        step = (norm > tolerance) & (k < TOLERANCES.max_iterations) & jnp.isfinite(norm)
         delta = -jnp.linalg.solve(J, tau)
         size = jnp.linalg.norm(delta)
         delta = delta * jnp.minimum(1.0, MAX_STEP_RAD / jnp.maximum(size, 1e-300))
-        R = orthonormalise(exp_so3(delta) @ R)
-        tau, J = torque_and_jacobian(R, activations, patient)
-        return R, tau, J, k + 1
+        R = jnp.where(step, orthonormalise(exp_so3(delta) @ R), R)
+        return R, tau, J, k + step.astype(k.dtype), ~step
 
-    tau0, J0 = torque_and_jacobian(R0, activations, patient)
-    R, tau, J, k = jax.lax.while_loop(cond, body, (R0, tau0, J0, 0))
+    init = (R0, jnp.zeros(3), jnp.eye(3), jnp.asarray(0, dtype=jnp.int32), jnp.asarray(False))
+    R, tau, J, k, _ = jax.lax.while_loop(cond, body, init)
     residual = jnp.linalg.norm(tau)
-    return Equilibrium(R, residual, k, residual <= tolerance,
-                       max_stiffness_eigenvalue(J), J)
+    eig = max_stiffness_eigenvalue(J)
+    status = first_status((~(jnp.isfinite(residual) & jnp.all(jnp.isfinite(R))), Status.DIVERGED),
+                          (residual > tolerance, Status.MAX_ITERATIONS),
+                          (~(eig < 0), Status.UNSTABLE))
+    return SolverResult(R, status, k, residual, EquilibriumInfo(eig, J))
 
 
 @jax.custom_jvp
@@ -109,7 +126,7 @@ def equilibrium(activations, patient, R0=None) -> Equilibrium:
     R0 = jnp.eye(3) if R0 is None else jax.lax.stop_gradient(R0)
     eq = _newton(jax.lax.stop_gradient(activations), jax.lax.stop_gradient(patient), R0)
     R = _with_implicit_tangent(jax.lax.stop_gradient(eq.rotation), activations, patient)
-    return eq._replace(rotation=R)
+    return eq._replace(value=R)
 
 
 def equilibrium_without_tangent(activations, patient, R0,
@@ -125,19 +142,21 @@ def equilibrium_without_tangent(activations, patient, R0,
 def require_stable(eq: Equilibrium, what: str = "equilibrium") -> Equilibrium:
     """Raise :class:`~pineye.errors.NoSolutionError` unless ``eq`` converged to a stable, finite gaze."""
     residual = float(eq.residual_nm)
-    if not bool(jnp.all(jnp.isfinite(eq.rotation))) or not jnp.isfinite(residual):
+    status = eq.status_of()
+    if status == Status.DIVERGED:
         raise NoSolutionError(f"{what}: the Newton solve diverged (non-finite gaze)",
-                              reason="equilibrium_diverged")
-    if not bool(eq.converged):
+                              status=status, solver="equilibrium")
+    if status == Status.MAX_ITERATIONS:
         raise NoSolutionError(
             f"{what}: no equilibrium gaze found after {int(eq.iterations)} Newton iterations "
             f"(residual torque {residual:.2e} N·m > {TORQUE_TOLERANCE_NM:.0e} N·m)",
-            reason="no_equilibrium", value=residual, bound=TORQUE_TOLERANCE_NM)
-    if not bool(eq.stable):
+            status=status, solver="equilibrium", value=residual, bound=TORQUE_TOLERANCE_NM)
+    if status == Status.UNSTABLE:
         raise NoSolutionError(
             f"{what}: the equilibrium is unstable (torque Jacobian has eigenvalue "
             f"{float(eq.max_stiffness_eigenvalue):+.3e} N·m/rad >= 0)",
-            reason="unstable_equilibrium", value=float(eq.max_stiffness_eigenvalue), bound=0.0)
+            status=status, solver="equilibrium", value=float(eq.max_stiffness_eigenvalue),
+            bound=0.0)
     return eq
 
 

@@ -56,7 +56,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import InputError, NoSolutionError
+from ..errors import InputError, NoSolutionError, Status
 from ..model.patient import Patient
 from ..model.rotations import exp_so3, fick_from_rotation
 from ..units import pd_from_rad
@@ -238,7 +238,7 @@ def _checked(eye, tgt, ok, what):
         raise NoSolutionError(
             f"the {what} has no stable equilibrium under the innervation of the gaze "
             f"({h:+.0f} deg abduction, {v:+.0f} deg elevation) in this model",
-            reason="no_stable_equilibrium", value=(float(h), float(v)))
+            status=Status.UNSTABLE, solver="equilibrium", value=(float(h), float(v)))
     return eye, tgt
 
 

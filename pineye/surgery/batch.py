@@ -47,13 +47,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from typing import NamedTuple
-
-from ..solvers.activation import (DEFAULT_ALPHA, KKT_TOLERANCE, gaze_qp, qp_matrices,
+from ..solvers.activation import (DEFAULT_ALPHA, gaze_qp, qp_matrices,
                                   solve_activation_qp)
-from ..solvers.equilibrium import equilibrium, equilibrium_without_tangent
-from ..solvers.versions import listing_rotation_array
-from .pathology import fit_force_ratio, with_force_ratio
+from ..solvers.equilibrium import equilibrium
+from .pathology import ComitantFit, fit_comitant, fit_force_ratio, with_force_ratio  # noqa: F401
+from ..solvers.boxqp import ACTIVE_SET_STEPS, box_qp, gaze_activations  # noqa: F401
 from ..model.patient import MUSCLES, Patient
 from ..model.rotations import fick_from_rotation
 from .recession import fit_recession, recessed, recession_chord
@@ -62,7 +60,7 @@ from ..model.perturbations import ANTAGONIST, OPERATED, PARAMETER_NAMES as PERTU
 from ..model.physical import physical_problems
 from ..units import MM, pd_from_rad
 from .planning import default_tone
-from ..errors import PineyeError, InputError
+from ..errors import PineyeError, InputError, Status
 
 CLIP_SD = 3.0  # perturbations beyond 3 SD are not a plausible patient of the cohort
 
@@ -163,47 +161,12 @@ def _residual_after(sick, activations, mask, recession_m):
     return angles, eq.converged & eq.stable & jnp.all(jnp.isfinite(angles))
 
 
-ACTIVE_SET_STEPS = 6  # primal active-set steps of :func:`box_qp`: 6 muscles, a few bounds
-
-
-def box_qp(H, g, steps=ACTIVE_SET_STEPS):
-    r"""min 1/2 x^T H x + g^T x over the box [0, 1]^n (H positive definite), pure JAX: the
-    unconstrained minimiser, then ``steps`` primal active-set steps — the variables at a
-    bound whose gradient :math:`(Hx + g)_i` pushes outward stay fixed there, the others
-    solve :math:`H_{FF} x_F = -(g_F + H_{FA} x_A)` — each clipped to the box. Exact once
-    the active set is right (the KKT test of :func:`interior_qp` says whether it is);
-    with no bound active it is the Cholesky solution itself."""
-    x = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(H), -g)
-    fixed_at = jnp.where(x < 0.0, 0.0, jnp.where(x > 1.0, 1.0, jnp.nan))
-
-    def step(_, state):
-        x, fixed_at = state
-        fixed = jnp.isfinite(fixed_at)
-        xa = jnp.where(fixed, fixed_at, 0.0)
-        free = ~fixed
-        M = H * (free[:, None] & free[None, :]) + jnp.diag(fixed.astype(H.dtype))
-        x = jnp.clip(jnp.linalg.solve(M, jnp.where(free, -(g + H @ xa), xa)), 0.0, 1.0)
-        grad = H @ x + g
-        fixed_at = jnp.where((x <= 0.0) & (grad > 0.0), 0.0,
-                             jnp.where((x >= 1.0) & (grad < 0.0), 1.0, jnp.nan))
-        return x, fixed_at
-
-    x, _ = jax.lax.fori_loop(0, steps, step, (jnp.clip(x, 0.0, 1.0), fixed_at))
-    return x
-
-
 def interior_qp(patient, alpha, tone, R=None):
-    """Torque map, QP data and the box-QP minimiser (:func:`box_qp`) of one patient holding
-    the rotation R (default primary gaze), with the box-QP KKT test of activation.py on it.
-    The QP is the patient's activation objective, formed by
-    :func:`pineye.solvers.activation.qp_matrices` from
-    :func:`pineye.solvers.activation.gaze_qp`, as the proxsuite path forms it."""
-    A, b, target = gaze_qp(jnp.eye(3) if R is None else R, patient, tone)
-    H, g = qp_matrices(A, b, alpha, target)
-    xc = box_qp(H, g)
-    kkt = jnp.max(jnp.abs(xc - jnp.clip(xc - (H @ xc + g), 0.0, 1.0)))
-    ok = jnp.all(jnp.isfinite(xc)) & (kkt <= KKT_TOLERANCE * jnp.maximum(1.0, jnp.max(jnp.abs(g))))
-    return A, b, xc, ok
+    """Torque map, QP data and the box-QP minimiser (:func:`pineye.solvers.boxqp.box_qp`)
+    of one patient holding the rotation R (default primary gaze), with the box-QP KKT test
+    of activation.py on it: (A, b, activations, ok)."""
+    A, b, x, ok, _ = gaze_activations(patient, alpha, tone, R)
+    return A, b, x, ok
 
 
 _batched_interior_qp = jax.jit(jax.vmap(interior_qp, in_axes=(0, None, None)))
@@ -214,54 +177,6 @@ batched_fit_force_ratio_in = jax.jit(jax.vmap(fit_force_ratio, in_axes=(0, 0, No
 batched_with_force_ratio = jax.jit(jax.vmap(with_force_ratio, in_axes=(0, None, 0)))
 batched_recession = jax.jit(jax.vmap(_recession_with_chord, in_axes=(0, 0, 0, None)))
 _batched_residual = jax.jit(jax.vmap(_residual_after, in_axes=(0, 0, None, 0)))
-
-
-class ComitantFit(NamedTuple):
-    offset_rad: jax.Array  # abduction offset of the command (exo +)
-    activations: jax.Array  # (6,) the command: the twin's activations holding gaze + offset
-    rotation: jax.Array  # primary-gaze equilibrium of the eye under that command
-    deviation_rad: jax.Array  # its horizontal deviation (+ = abduction)
-    iterations: jax.Array
-    converged: jax.Array  # |D - target| <= COMITANT_TOLERANCE_RAD, stable gaze, QP solved
-    qp_ok: jax.Array  # the command's QP solution passed the KKT test
-
-
-def fit_comitant(patient, alpha, tone, target_rad) -> ComitantFit:
-    r"""The comitant (innervational) pathology of one eye, pure JAX (vmap over drawn eyes):
-    the command :math:`a(\delta)` holding the healthy twin at abduction :math:`\delta`
-    (Listing rotation, the box-QP solution of the activation QP, :func:`interior_qp`)
-    and the fixed-point iteration :math:`\delta \leftarrow \delta - (D(\delta) - D_{meas})`
-    on the primary-gaze equilibrium :math:`D(\delta)` of the eye under it, from
-    :math:`\delta = D_{meas}` (rad) — the iteration of
-    :func:`pineye.surgery.planning.explain_deviation`, with its tolerance and iteration
-    limit; each equilibrium warm-started from the previous one. A command whose QP solution
-    fails the KKT test fails ``qp_ok`` (the draw is dropped, not solved another way)."""
-    from .planning import COMITANT_MAX_ITERATIONS, COMITANT_TOLERANCE_RAD
-
-    def evaluate(offset, R0):
-        R_cmd = listing_rotation_array(offset, 0.0, patient.side)
-        _, _, a, qp_ok = interior_qp(patient, alpha, tone, R_cmd)
-        eq = equilibrium_without_tangent(a, patient, R0)
-        error = patient.side * fick_from_rotation(eq.rotation)[0] - target_rad
-        return a, eq, error, qp_ok & eq.converged & eq.stable
-
-    def body(state):
-        offset, _, R, k, error, _, _ = state
-        offset = offset - error
-        a, eq, error, ok = evaluate(offset, R)
-        return offset, a, eq.rotation, k + 1, error, ok, ok
-
-    def cond(state):
-        _, _, _, k, error, ok, _ = state
-        return (jnp.abs(error) > COMITANT_TOLERANCE_RAD) & (k < COMITANT_MAX_ITERATIONS) & ok
-
-    a0, eq0, e0, ok0 = evaluate(target_rad, jnp.eye(3))
-    offset, a, R, k, error, ok, _ = jax.lax.while_loop(
-        cond, body, (jnp.asarray(target_rad, float), a0, eq0.rotation, 1, e0, ok0, ok0))
-    _, _, _, qp_ok = interior_qp(patient, alpha, tone, listing_rotation_array(offset, 0.0,
-                                                                          patient.side))
-    converged = ok & (jnp.abs(error) <= COMITANT_TOLERANCE_RAD)
-    return ComitantFit(offset, a, R, error + target_rad, k, converged, qp_ok)
 
 
 batched_fit_comitant = jax.jit(jax.vmap(fit_comitant, in_axes=(0, None, None, 0)))
@@ -344,6 +259,11 @@ def plan_batch(patients: Patient, deviations_pd, kind: str = "exo", *,
     times = {}
     t_start = time.perf_counter()
 
+    if qp == "batched" and solver == "proxsuite":
+        planned = _plan_batch_program(patients, dev, kind, muscle, float(alpha), tone, t_start)
+        if planned is not None:
+            return planned
+
     acts, act_ok, qp_iters, qp_times = batch_activations(patients, alpha=alpha, tone=tone,
                                                          qp=qp, solver=solver,
                                                          progress=progress)
@@ -387,6 +307,46 @@ def plan_batch(patients: Patient, deviations_pd, kind: str = "exo", *,
         step_times_s=times,
         wall_time_s=t5 - t_start,
     )
+
+
+def _plan_batch_program(patients, dev, kind, muscle, alpha, tone, t_start):
+    """:func:`plan_batch` by the compiled planner under vmap
+    (:data:`pineye.surgery.planner.batched_plan_program`: one program for the batch, the
+    overacting pathology, the muscle's shipped cap), or None when a healthy QP fails its
+    KKT test in JAX (the caller then runs the step-by-step pipeline, whose proxsuite
+    fallback solves it)."""
+    from .operations import recession_cap_mm
+    from .pathology import FORCE_RATIO_RANGE
+    from .planner import batched_plan_program
+
+    mask = np.asarray(muscle_mask(muscle))
+    sign = 1.0 if kind == "exo" else -1.0
+    targets = jnp.asarray(sign * np.arctan(dev / 100.0))
+    out = jax.device_get(batched_plan_program(
+        patients, targets, mask, mask, np.asarray(FORCE_RATIO_RANGE),
+        float(recession_cap_mm(muscle)), alpha, float(tone), np.zeros(2), comitant=False))
+    if not np.all(out.healthy_qp_ok):
+        return None
+    t1 = time.perf_counter()
+    angles = np.asarray(out.angles_rad)[:, 0, :]
+    eq_ok = (np.asarray(out.equilibria.converged)[:, 0] & np.asarray(out.equilibria.stable)[:, 0]
+             & np.all(np.isfinite(angles), axis=1))
+    with np.errstate(invalid="ignore"):
+        residual_pd = pd_from_rad(angles[:, 0])
+    return BatchPlan(
+        kind=kind, muscle=muscle, deviation_pd=dev,
+        activations=np.asarray(out.healthy_activations),
+        activation_ok=np.asarray(out.healthy_qp_ok),
+        qp_iterations=np.zeros(len(dev), dtype=int),
+        force_ratio=np.asarray(out.pathology.value),
+        pathology_converged=np.asarray(out.pathology.status) == Status.CONVERGED,
+        pathology_iterations=np.asarray(out.pathology.iterations),
+        recession_mm=np.asarray(out.recession.value) / MM,
+        recession_chord_mm=np.asarray(out.recession_chord_m) / MM,
+        recession_converged=np.asarray(out.recession.status) == Status.CONVERGED,
+        recession_iterations=np.asarray(out.recession.iterations),
+        residual_pd=residual_pd, residual_ok=eq_ok,
+        step_times_s={"program": t1 - t_start}, wall_time_s=t1 - t_start)
 
 
 def batch_activations(patients: Patient, *, alpha: float = DEFAULT_ALPHA, tone: float,

@@ -36,7 +36,7 @@ class EyeCase:
     force_ratio: float
     share_pd: float
     primary_activations: np.ndarray
-    pathology: str = "overacting"
+    pathology: str = DEFAULT_PATHOLOGY
     pathology_muscle: str | None = None
     offset_deg: float = 0.0
     vertical_offset_deg: float = 0.0  # comitant: elevation offset of the command (hyper +)

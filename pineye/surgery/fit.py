@@ -39,7 +39,7 @@ the kind's full set, an *optional* parameter (comitant's vertical offset) that f
 fixed at 0 and the reduction reported (e.g. a table with no vertical values gives the
 vertical offset a column ~1e-6 of the horizontal one: condition ~1e12, reduced to the
 horizontal offset); a kind whose required parameters fail it is refused
-(:class:`~pineye.errors.NoSolutionError`, reason ``not_identifiable``), as is a fit pinned
+(:class:`~pineye.errors.NoSolutionError`, status ``NOT_IDENTIFIABLE``), as is a fit pinned
 at a bound.
 
 **Uncertainty.** With m fitted values and p parameters, :math:`s^2 = RSS/(m - p)` (when
@@ -66,7 +66,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import InputError, NoSolutionError
+from ..errors import InputError, NoSolutionError, Status
+from ..solvers.result import TOLERANCES, SolverResult
 from ..solvers.activation import DEFAULT_ALPHA, activation_tangent
 from ..solvers.equilibrium import equilibrium
 from ..solvers.versions import clinical_fick, listing_rotation_array
@@ -76,7 +77,7 @@ from .pathology import (DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE, PARETIC_RATIO_RANG
 
 MAX_CONDITION = 1e8
 MIN_SENSITIVITY_PD = 1e-3
-MAX_ITERATIONS = 30
+MAX_ITERATIONS = TOLERANCES.max_fit_iterations  # the solver protocol's one configuration
 STEP_TOLERANCE = 1e-10
 MAX_PARAMETERS = 2  # tangents are padded to this many: one compiled program for every kind
 MAX_OFFSET_RAD = math.atan(MAX_PD / 100.0)  # 45 deg: the largest deviation measured
@@ -196,6 +197,14 @@ class MeasurementFit:
     recession_mm: float | None  # r* planned on the fitted pathology (primary gaze torque)
     notes: list
     wall_time_s: float = 0.0
+    #: how the Gauss-Newton iteration ended: a :class:`~pineye.errors.Status` name
+    status: str = "CONVERGED"
+
+    def solver_result(self) -> SolverResult:
+        """The fit as the solver protocol's result: value = the fitted parameters (dict,
+        units of ``parameter_units``), residual = the RMS residual (PD)."""
+        return SolverResult(dict(self.parameters), int(Status[self.status]), self.iterations,
+                            self.rms_residual)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -318,7 +327,7 @@ def _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone, cal
         if not np.all(ok[np.any(w > 0, axis=1)]):
             raise NoSolutionError(
                 f"a measured gaze has no stable equilibrium with the {pathology} pathology at "
-                f"{_describe(params, x)} ({where})", reason="fit_no_equilibrium")
+                f"{_describe(params, x)} ({where})", status=Status.INNER_FAILED, solver="measured_fit")
         return d, J, a0
 
     # how many parameters the data identify: drop optional ones the Hessian cannot see
@@ -333,7 +342,7 @@ def _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone, cal
                 f"the measurements do not identify the {pathology} pathology's "
                 f"{', '.join(params[j].name for j in active)} (scaled condition number "
                 f"{cond:.3g}, limit {MAX_CONDITION:g}; smallest sensitivity {sens:.3g} PD per "
-                f"typical step, limit {MIN_SENSITIVITY_PD:g})", reason="not_identifiable",
+                f"typical step, limit {MIN_SENSITIVITY_PD:g})", status=Status.NOT_IDENTIFIABLE, solver="measured_fit",
                 value=cond, bound=MAX_CONDITION)
         j = optional[-1]
         active.remove(j)
@@ -365,13 +374,13 @@ def _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone, cal
         raise NoSolutionError(
             f"at the fitted {_describe(params, x)} the measurements no longer identify the "
             f"{pathology} pathology (scaled condition number {cond:.3g}, smallest sensitivity "
-            f"{sens:.3g} PD per typical step)", reason="not_identifiable", value=cond,
+            f"{sens:.3g} PD per typical step)", status=Status.NOT_IDENTIFIABLE, solver="measured_fit", value=cond,
             bound=MAX_CONDITION)
     at_bound = [j for j in active if x[j] <= lo[j] or x[j] >= hi[j]]
     if at_bound:
         raise NoSolutionError(f"the fitted {pathology} pathology is pinned at its bound "
                               f"({_describe(params, x)}): the field is not explained by this "
-                              "pathology", reason="fit_at_bound", value=float(x[at_bound[0]]))
+                              "pathology", status=Status.AT_BOUND, solver="measured_fit", value=float(x[at_bound[0]]))
     rss = float(np.sum(res ** 2))
     dof = m_used - len(active)
     names = [params[j].name for j in active]
@@ -419,7 +428,8 @@ def _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone, cal
         fixed_parameters=fixed, n_values=m_used, n_parameters=len(active),
         rms_residual=float(math.sqrt(rss / m_used)), condition_number=cond,
         min_sensitivity_pd=sens, identifiable=True, identifiability=decision,
-        converged=converged, iterations=it, residuals=rows, near_not_fitted=near,
+        converged=converged, iterations=it,
+        status="CONVERGED" if converged else "MAX_ITERATIONS", residuals=rows, near_not_fitted=near,
         lateral_deg=measurements.lateral_deg, vertical_deg=measurements.vertical_deg,
         recession_mm=r_mm, notes=notes, wall_time_s=time.perf_counter() - t0)
     return fit, path, pm, act, tone, tone_source, muscle, t0

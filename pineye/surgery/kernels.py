@@ -24,9 +24,11 @@ def resected(patient, muscle_mask, resection_m):
                            - muscle_mask * resection_m)
 
 
-def _simulate_recessions(patient, activations, mask, force_ratio, recessions_m,
-                         pathology_mask=None):
-    # pathology_mask: the muscle whose F_max carries force_ratio (default: the recessed one)
+def simulate_recession_angles(patient, activations, mask, force_ratio, recessions_m,
+                              pathology_mask=None):
+    """Equilibria and clinical angles (rad) after each recession of ``recessions_m`` (k,)
+    m of the masked muscle, in the eye whose ``pathology_mask`` muscle (default: the
+    recessed one) carries ``force_ratio``: pure JAX, vmapped over the recessions."""
     sick = with_force_ratio(patient, mask if pathology_mask is None else pathology_mask,
                             force_ratio)
 
@@ -47,4 +49,4 @@ jit_with_force_ratio = jax.jit(with_force_ratio)
 #: Equilibria and clinical angles (rad) after each recession of ``recessions_m`` (k,) of the
 #: masked muscle, in the eye with its fitted pathology: one compiled, vmapped program for
 #: every what-if a plan needs (exact, rounded, cap).
-jit_simulate_recessions = jax.jit(_simulate_recessions)
+jit_simulate_recessions = jax.jit(simulate_recession_angles)

@@ -24,22 +24,30 @@ import jax.numpy as jnp
 from ..solvers.equilibrium import equilibrium
 from ..model.plant import net_torque
 from ..model.rotations import fick_from_rotation
+from ..solvers.result import TOLERANCES, SolverResult, Status, first_status
 
 FORCE_RATIO_RANGE = (0.25, 4.0)
-ANGLE_TOLERANCE_RAD = 1e-10
-MAX_ITERATIONS = 40
+ANGLE_TOLERANCE_RAD = TOLERANCES.force_ratio_rad
 MAX_STEP = 0.5
 
 
-class PathologyFit(NamedTuple):
-    force_ratio: jax.Array  # k = F_max / nominal F_max of the muscle
+class PathologyFitInfo(NamedTuple):
+    """The force-ratio fit's extras (``aux`` of its :class:`SolverResult`, whose ``value``
+    is k = F_max / nominal F_max, read also as ``force_ratio``, and whose ``residual`` is
+    |D - target| in rad). Status: CONVERGED, INNER_FAILED (the last equilibrium did not
+    converge to a stable gaze), AT_BOUND (k pinned at a bound of the range: no force in it
+    explains the deviation), MAX_ITERATIONS."""
+
     rotation: jax.Array  # (3, 3) equilibrium of the pathological eye
     deviation_rad: jax.Array  # achieved horizontal deviation (+ = abduction)
-    iterations: jax.Array
     equilibrium_iterations: jax.Array  # Newton iterations of every equilibrium solve, summed
-    converged: jax.Array  # |D - target| < ANGLE_TOLERANCE_RAD at a converged, stable gaze
     equilibrium_ok: jax.Array  # last equilibrium converged and stable
     at_bound: jax.Array  # the ratio is pinned at a bound of FORCE_RATIO_RANGE
+    value_name = "force_ratio"
+
+
+#: The force-ratio fit's result type: a :class:`~pineye.solvers.result.SolverResult`.
+PathologyFit = SolverResult
 
 
 def with_force_ratio(patient, muscle_mask, ratio):
@@ -99,18 +107,100 @@ def fit_force_ratio(patient, activations, muscle_mask, target_rad,
 
     def cond(state):
         _, _, k, error, ok, _ = state
-        return (jnp.abs(error) > ANGLE_TOLERANCE_RAD) & (k < MAX_ITERATIONS) & ok
+        return (jnp.abs(error) > ANGLE_TOLERANCE_RAD) & (k < TOLERANCES.max_iterations) & ok
 
     init = (jnp.asarray(1.0), jnp.eye(3), 0, jnp.asarray(jnp.inf), jnp.asarray(True), 0)
     ratio, R, k, _, _, newton = jax.lax.while_loop(cond, step, init)
     # Evaluate where the loop stopped: the reported state is the one the criterion judged.
     dev, eq = deviation_at(ratio, R)
     ok = eq.converged & eq.stable
-    converged = ok & (jnp.abs(dev - target_rad) <= 10 * ANGLE_TOLERANCE_RAD)
+    residual = jnp.abs(dev - target_rad)
     at_bound = (ratio <= lo) | (ratio >= hi)
-    return PathologyFit(ratio, eq.rotation, dev, k, newton + eq.iterations, converged, ok,
-                        at_bound)
+    status = first_status((~ok, Status.INNER_FAILED),
+                          (~(residual <= 10 * ANGLE_TOLERANCE_RAD) & at_bound, Status.AT_BOUND),
+                          (~(residual <= 10 * ANGLE_TOLERANCE_RAD), Status.MAX_ITERATIONS))
+    return SolverResult(ratio, status, k, residual,
+                        PathologyFitInfo(eq.rotation, dev, newton + eq.iterations, ok, at_bound))
 
+
+
+# ----------------------------------------------------------------------------- comitant
+
+COMITANT_TOLERANCE_RAD = TOLERANCES.comitant_rad
+
+
+def comitant_command(patient, alpha, tone, offset_rad, vertical_offset_rad=0.0):
+    r"""The comitant (innervational) pathology's command in primary gaze, pure JAX: the
+    activations (6,) holding the healthy twin at abduction ``offset_rad`` and elevation
+    ``vertical_offset_rad`` (rad, clinical signs; the Listing rotation of those Fick
+    angles), solved in JAX (:func:`pineye.solvers.boxqp.gaze_activations`); returns
+    (activations, the KKT test passed). The one definition of what the comitant patient's
+    eye receives: the planners (single, compiled, batched, uncertainty) call it."""
+    from ..solvers.boxqp import gaze_activations
+    from ..solvers.versions import listing_rotation_array
+
+    R = listing_rotation_array(offset_rad, vertical_offset_rad, patient.side)
+    _, _, a, ok, _ = gaze_activations(patient, alpha, tone, R)
+    return a, ok
+
+
+class ComitantFitInfo(NamedTuple):
+    """The comitant fit's extras (``aux`` of its :class:`SolverResult`, whose ``value`` is
+    the command's abduction offset in rad, exo +, read also as ``offset_rad``, and whose
+    ``residual`` is |D - target| in rad). Status: CONVERGED, INNER_FAILED (the command's QP
+    failed its KKT test or the eye has no stable gaze under it), MAX_ITERATIONS."""
+
+    activations: jax.Array  # (6,) the command: the twin's activations holding gaze + offset
+    rotation: jax.Array  # primary-gaze equilibrium of the eye under that command
+    deviation_rad: jax.Array  # its horizontal deviation (+ = abduction)
+    qp_ok: jax.Array  # the command's QP solution passed the KKT test
+    value_name = "offset_rad"
+
+
+#: The comitant fit's result type: a :class:`~pineye.solvers.result.SolverResult`.
+ComitantFit = SolverResult
+
+
+def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0) -> SolverResult:
+    r"""The comitant pathology of one eye, pure JAX (jit, vmap): the command
+    :math:`a(\delta)` of :func:`comitant_command` and the fixed-point iteration
+    :math:`\delta \leftarrow \delta - (D(\delta) - D_{meas})` on the primary-gaze
+    equilibrium :math:`D(\delta)` of the eye under it, from :math:`\delta = D_{meas}`
+    (rad); each equilibrium warm-started from the previous one. The QP's residual torque
+    (alpha trades torque for effort) leaves the eye ~1e-4 PD short of the offset, and
+    :math:`dD/d\delta \approx 1`, so the plain fixed point converges in 2-3 steps: a
+    Newton or Anderson step (optimistix) would not take fewer, and costs a derivative of
+    the QP. Kept as this loop for that reason."""
+    from ..solvers.equilibrium import equilibrium_without_tangent
+
+    def evaluate(offset, R0):
+        a, qp_ok = comitant_command(patient, alpha, tone, offset, vertical_offset_rad)
+        eq = equilibrium_without_tangent(a, patient, R0)
+        error = patient.side * fick_from_rotation(eq.rotation)[0] - target_rad
+        return a, eq, error, qp_ok & eq.converged & eq.stable, qp_ok
+
+    def body(state):
+        offset, _, R, k, error, _, _ = state
+        offset = offset - error  # the first pass: error 0, offset = the target
+        a, eq, error, ok, qp_ok = evaluate(offset, R)
+        return offset, a, eq.rotation, k + 1, error, ok, qp_ok
+
+    def cond(state):
+        _, _, _, k, error, ok, _ = state
+        return (k == 0) | ((jnp.abs(error) > COMITANT_TOLERANCE_RAD)
+                           & (k < TOLERANCES.max_iterations) & ok)
+
+    # one evaluation site (one compiled copy of the QP and the equilibrium): the state
+    # starts before the first evaluation
+    target = jnp.asarray(target_rad, float)
+    init = (target, jnp.zeros(6), jnp.eye(3), jnp.asarray(0, dtype=jnp.int32),
+            jnp.zeros_like(target), jnp.asarray(True), jnp.asarray(True))
+    offset, a, R, k, error, ok, qp_ok = jax.lax.while_loop(cond, body, init)
+    residual = jnp.abs(error)
+    status = first_status((~ok, Status.INNER_FAILED),
+                          (~(residual <= COMITANT_TOLERANCE_RAD), Status.MAX_ITERATIONS))
+    return SolverResult(offset, status, k, residual,
+                        ComitantFitInfo(a, R, error + target_rad, qp_ok))
 
 
 # ----------------------------------------------------------------------------- kinds

@@ -19,11 +19,16 @@ from importlib import resources
 import os
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..solvers.activation import DEFAULT_ALPHA, activations_holding_gaze, check_tone
-from .pathology import (DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE, check_pathology,
+from ..solvers.activation import (DEFAULT_ALPHA, ActivationResult, activations_holding_gaze,
+                                  check_tone)
+from ..solvers.boxqp import ACTIVE_SET_STEPS
+from ..solvers.result import TOLERANCES
+from .pathology import (COMITANT_TOLERANCE_RAD, DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE,
+                        check_pathology,
                         pathological_muscle, ratio_range_for)
 from ..model.forcelaw import check_force_law, force_law_name, with_force_law
 from ..model.objective import check_objective, objective_name, with_objective
@@ -34,7 +39,8 @@ from .kernels import (jit_fit_force_ratio, jit_fit_recession, jit_recession_chor
 from .operations import GRID_MM, on_grid, recession_cap_mm
 from .recession import RECESSION_SEARCH_RANGE_M, read_recession_fit
 from ..units import MM, pd_from_rad
-from ..errors import InputError, NoSolutionError
+from ..errors import InputError, NoSolutionError, Status
+from ..options import ModelOptions, model_options
 from ..checks import choice, number, optional_number, text, user_path
 
 KINDS = {"exo": "LR", "eso": "MR"}
@@ -105,7 +111,7 @@ class Plan:
     # gaze + innervation_offset_deg), "overacting" or "paretic" (pathology_muscle's F_max x
     # force_ratio); the command the patient's eye receives in primary gaze; the force law;
     # the muscle paths (pineye.model.paths: straight or wrapped).
-    pathology: str = "overacting"
+    pathology: str = DEFAULT_PATHOLOGY
     pathology_muscle: str | None = None
     innervation_offset_deg: float = 0.0
     patient_activations: dict = field(default_factory=dict)
@@ -136,7 +142,7 @@ class Simulation:
     after: Deviation
     cap_mm: float
     exceeds_cap: bool
-    pathology: str = "overacting"
+    pathology: str = DEFAULT_PATHOLOGY
     pathology_muscle: str | None = None
     innervation_offset_deg: float = 0.0
     force_law: str = ""
@@ -320,21 +326,28 @@ def fit_pathology(pm: PatientModel, activations, muscle: str, kind: str, deviati
     target = sign * math.atan(deviation_pd / 100.0)
     fit = jit_fit_force_ratio(pm.patient, jnp.asarray(activations), mask, jnp.asarray(target),
                               tuple(float(x) for x in ratio_range))
-    if not bool(fit.converged):
-        reached = abs(float(pd_from_rad(float(fit.deviation_rad))))
-        lo, hi = ratio_range
-        if bool(fit.at_bound) and bool(fit.equilibrium_ok):
-            raise NoSolutionError(
-                f"no {muscle} force between {lo:g} and {hi:g} x nominal explains a "
-                f"{deviation_pd:g} PD {'exo' if kind == 'exo' else 'eso'}tropia in this eye "
-                f"(the largest it explains is {reached:.1f} PD); the deviation is not a "
-                f"one-muscle force imbalance in this model",
-                reason="force_ratio_bound", value=deviation_pd, bound=reached)
-        raise NoSolutionError(
-            f"the pathology fit for {deviation_pd:g} PD did not converge to a stable "
-            f"equilibrium gaze (stopped at {reached:.1f} PD after {int(fit.iterations)} steps)",
-            reason="pathology_not_converged", value=deviation_pd, bound=reached)
+    _raise_unless_fitted(fit, muscle, kind, deviation_pd, ratio_range)
     return fit, mask
+
+
+def _raise_unless_fitted(fit, muscle, kind, deviation_pd, ratio_range) -> None:
+    """The NoSolutionError of a force-ratio fit that is not CONVERGED (none if it is)."""
+    status = fit.status_of()
+    if status == Status.CONVERGED:
+        return
+    reached = abs(float(pd_from_rad(float(fit.deviation_rad))))
+    lo, hi = ratio_range
+    if status == Status.AT_BOUND:
+        raise NoSolutionError(
+            f"no {muscle} force between {lo:g} and {hi:g} x nominal explains a "
+            f"{deviation_pd:g} PD {'exo' if kind == 'exo' else 'eso'}tropia in this eye "
+            f"(the largest it explains is {reached:.1f} PD); the deviation is not a "
+            f"one-muscle force imbalance in this model",
+            status=status, solver="force_ratio", value=deviation_pd, bound=reached)
+    raise NoSolutionError(
+        f"the pathology fit for {deviation_pd:g} PD did not converge to a stable "
+        f"equilibrium gaze (stopped at {reached:.1f} PD after {int(fit.iterations)} steps)",
+        status=status, solver="force_ratio", value=deviation_pd, bound=reached)
 
 
 def fit_planned_recession(pm: PatientModel, activations, mask, force_ratio, muscle: str,
@@ -347,7 +360,7 @@ def fit_planned_recession(pm: PatientModel, activations, mask, force_ratio, musc
     r_mm, why = read_recession_fit(rec)
     if why is not None:
         raise NoSolutionError(f"{muscle} recession for {deviation_pd:g} PD in this eye: {why}",
-                              reason="recession_range", value=deviation_pd,
+                              status=rec.status_of(), solver="recession", value=deviation_pd,
                               bound=RECESSION_SEARCH_RANGE_M[1] / MM)
     return rec, r_mm
 
@@ -362,13 +375,20 @@ def simulate_recessions(pm: PatientModel, activations, mask, force_ratio, recess
                                       jnp.asarray(force_ratio), jnp.asarray(r * MM),
                                       None if pathology_mask is None
                                       else jnp.asarray(pathology_mask))
+    return _read_simulations(eq, angles, r)
+
+
+def _read_simulations(eq, angles, recessions_mm):
+    """Deviations from the equilibria after each recession (mm), or the NoSolutionError
+    naming the first that leaves no stable gaze."""
+    angles = np.asarray(angles)
     ok = np.asarray(eq.converged) & np.asarray(eq.stable) & np.all(np.isfinite(angles), axis=1)
     out = []
-    for k, value in enumerate(r):
+    for k, value in enumerate(recessions_mm):
         if not ok[k]:
             raise NoSolutionError(
                 f"after a {value:g} mm recession the eye has no stable equilibrium gaze "
-                "in this model", reason="no_stable_equilibrium", value=float(value))
+                "in this model", status=Status.UNSTABLE, solver="equilibrium", value=float(value))
         out.append(Deviation.from_angles(angles[k]))
     return out
 
@@ -395,8 +415,7 @@ class PathologyModel:
     vertical_offset_rad: float = 0.0  # comitant: elevation offset of the command (hyper +)
 
 
-COMITANT_TOLERANCE_RAD = 1e-10
-COMITANT_MAX_ITERATIONS = 12
+COMITANT_MAX_ITERATIONS = TOLERANCES.max_iterations
 
 
 def comitant_command(pm: PatientModel, offset_rad: float, *, alpha, tone, solver,
@@ -432,7 +451,7 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
             if not (bool(eq.converged[0]) and bool(eq.stable[0])):
                 raise NoSolutionError(
                     f"the comitant command for {deviation_pd:g} PD leaves the eye with no "
-                    "stable equilibrium gaze", reason="pathology_not_converged",
+                    "stable equilibrium gaze", status=Status.INNER_FAILED, solver="comitant",
                     value=deviation_pd)
             error = float(angles[0, 0]) - target
             if abs(error) <= COMITANT_TOLERANCE_RAD:
@@ -441,7 +460,7 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
         else:
             raise NoSolutionError(
                 f"the comitant command for {deviation_pd:g} PD did not converge "
-                f"(off by {pd_from_rad(error):.2g} PD)", reason="pathology_not_converged",
+                f"(off by {pd_from_rad(error):.2g} PD)", status=Status.MAX_ITERATIONS, solver="comitant",
                 value=deviation_pd)
         return PathologyModel(pathology, None, 1.0, np.asarray(cmd.activations), offset,
                               iterations, mask)
@@ -455,10 +474,8 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
 
 
 def plan(deviation_pd: float, kind: str = "exo", *, muscle: str | None = None, patient=None,
-         cap_mm: float | None = None, pulleys: str = "active", alpha: float = DEFAULT_ALPHA,
-         tone: float | None = None, calibration=None, solver: str = "proxsuite",
-         pathology: str = DEFAULT_PATHOLOGY, force_law: str | None = None,
-         objective: str | None = None, paths: str | None = None) -> Plan:
+         cap_mm: float | None = None, options: ModelOptions | None = None,
+         **option_keywords) -> Plan:
     """Plan a one-muscle recession for a horizontal deviation (activations, pathology, recession).
 
     deviation_pd: the measured primary-gaze deviation (prism dioptres, > 0); kind: "exo" or
@@ -470,18 +487,39 @@ def plan(deviation_pd: float, kind: str = "exo", *, muscle: str | None = None, p
     "paretic" (:mod:`pineye.surgery.pathology`); force_law: "lti" or "hill" (default: the
     patient model's, :mod:`pineye.model.forcelaw`); objective: "activation" or "recruitment"
     (default: the patient model's, :mod:`pineye.model.objective`).
-    patient model's, :mod:`pineye.model.forcelaw`); paths: "straight" or "wrapped" (default:
     the patient model's, :mod:`pineye.model.paths`).
+
+    ``options``: a :class:`pineye.options.ModelOptions` holding those choices (pulleys,
+    pathology, force_law, objective, paths, tone, calibration, alpha, solver: its defaults
+    are the ones above); each may also be given as a keyword, which overrides it.
     """
     t_start = time.perf_counter()
-    tone, tone_source = resolve_tone(tone, calibration)
-    alpha, tone, solver = check_solver_input(alpha, tone, solver)
+    opts = model_options(options, **option_keywords)
+    tone, tone_source = resolve_tone(opts.tone, opts.calibration)
+    alpha, tone, solver = check_solver_input(opts.alpha, tone, opts.solver)
     muscle = check_pathology_input(deviation_pd, kind, muscle)
-    check_pathology(pathology)
+    pathology = opts.pathology
     deviation_pd = float(deviation_pd)
     cap = recession_cap_mm(muscle, cap_mm)
-    pm = resolve_patient(patient, pulleys, force_law, objective, paths)
+    pm = resolve_patient(patient, opts.pulleys, opts.force_law, opts.objective, opts.paths)
 
+    if solver == "proxsuite":
+        compiled = plan_compiled(pm, muscle, kind, deviation_pd, cap, pathology, alpha=alpha,
+                                 tone=tone, tone_source=tone_source, t_start=t_start)
+        if compiled is not None:
+            return compiled
+    return plan_reference(pm, muscle, kind, deviation_pd, cap, pathology, alpha=alpha,
+                          tone=tone, tone_source=tone_source, solver=solver, t_start=t_start)
+
+
+def plan_reference(pm: PatientModel, muscle: str, kind: str, deviation_pd: float, cap: float,
+                   pathology: str, *, alpha: float, tone: float, tone_source: str,
+                   solver: str = "proxsuite", t_start: float | None = None) -> Plan:
+    """The plan by the host pipeline, step by step: the activation QPs solved by ``solver``
+    (proxsuite: the reference), each step one compiled kernel; the reference the compiled
+    planner (:func:`plan_compiled`) is tested against, and its fallback. Inputs checked
+    (as :func:`plan` checks them)."""
+    t_start = time.perf_counter() if t_start is None else t_start
     t0 = time.perf_counter()
     act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
     t1 = time.perf_counter()
@@ -493,6 +531,88 @@ def plan(deviation_pd: float, kind: str = "exo", *, muscle: str | None = None, p
     return plan_for_pathology(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
                               tone=tone, tone_source=tone_source, steps=steps,
                               t_start=t_start)
+
+
+def _run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, tone,
+                      extra_mm=(0.0, 0.0)):
+    """(the program's result on the host, the pathology it explained) of
+    :func:`pineye.surgery.planner.plan_program`, or (result, None) when a QP failed its KKT
+    test in JAX; raises the pathology's NoSolutionError."""
+    import jax
+
+    from .planner import jit_plan_program
+
+    mask = MUSCLE_MASKS[muscle]
+    carrier = pathological_muscle(pathology, muscle)
+    carrier_mask = MUSCLE_MASKS[carrier or muscle]
+    sign = 1.0 if kind == "exo" else -1.0
+    target = sign * math.atan(deviation_pd / 100.0)
+    out = jax.device_get(jit_plan_program(
+        pm.patient, target, mask, carrier_mask, np.asarray(ratio_range_for(pathology)),
+        float(cap), float(alpha), float(tone), np.asarray(extra_mm, dtype=float) * MM,
+        comitant=carrier is None))
+    fit = out.pathology
+    if not bool(out.healthy_qp_ok) or (carrier is None and not bool(fit.qp_ok)):
+        return out, None  # proxsuite decides
+    status = fit.status_of()
+    if carrier is None:
+        if status != Status.CONVERGED:
+            if status == Status.INNER_FAILED:
+                raise NoSolutionError(
+                    f"the comitant command for {deviation_pd:g} PD leaves the eye with no "
+                    "stable equilibrium gaze", status=status, solver="comitant",
+                    value=deviation_pd)
+            raise NoSolutionError(
+                f"the comitant command for {deviation_pd:g} PD did not converge "
+                f"(off by {pd_from_rad(float(fit.deviation_rad) - target):.2g} PD)",
+                status=status, solver="comitant", value=deviation_pd)
+        return out, PathologyModel(pathology, None, 1.0, np.asarray(out.patient_activations),
+                                   float(fit.value), int(fit.iterations), mask)
+    _raise_unless_fitted(fit, carrier, kind, deviation_pd, ratio_range_for(pathology))
+    return out, PathologyModel(pathology, carrier, float(fit.value),
+                               np.asarray(out.healthy_activations), 0.0, int(fit.iterations),
+                               carrier_mask)
+
+
+def plan_compiled(pm: PatientModel, muscle: str, kind: str, deviation_pd: float, cap: float,
+                  pathology: str, *, alpha: float, tone: float, tone_source: str,
+                  t_start: float | None = None) -> Plan | None:
+    """The plan by the compiled planner (:mod:`pineye.surgery.planner`: one XLA program, the
+    activation QPs solved in JAX), or None when a QP of the plan fails its KKT test in JAX
+    (the caller then plans with :func:`plan_reference`, proxsuite). Raises the
+    NoSolutionError of the first step whose status is not CONVERGED, as the reference does.
+    Inputs checked (as :func:`plan` checks them)."""
+    t_start = time.perf_counter() if t_start is None else t_start
+    t0 = time.perf_counter()
+    out, path = _run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, tone)
+    t1 = time.perf_counter()
+    if path is None:
+        return None
+    r_mm, why = read_recession_fit(out.recession)
+    if why is not None:
+        raise NoSolutionError(f"{muscle} recession for {deviation_pd:g} PD in this eye: {why}",
+                              status=out.recession.status_of(), solver="recession",
+                              value=deviation_pd, bound=RECESSION_SEARCH_RANGE_M[1] / MM)
+    simulated_mm = [float(x) / MM for x in out.simulated_m[:3]]
+    residual, rounded_residual, capped = _read_simulations(
+        jax.tree.map(lambda x: x[:3], out.equilibria), out.angles_rad[:3], simulated_mm)
+    exceeds = bool(out.exceeds_cap)
+    act = ActivationResult(np.asarray(out.healthy_activations),
+                           np.asarray(out.healthy_residual_torque_nm), float(out.healthy_kkt),
+                           "proxsuite", float(alpha), float(tone), ACTIVE_SET_STEPS,
+                           objective_name(pm.patient))
+    steps = {"activation": {"iterations": ACTIVE_SET_STEPS, "wall_time_s": None},
+             "pathology": {"iterations": path.iterations, "wall_time_s": None},
+             "recession": {"iterations": int(out.recession.iterations), "wall_time_s": None},
+             "simulation": {"iterations": 3, "wall_time_s": None},
+             "program": {"iterations": 1, "wall_time_s": t1 - t0}}
+    return _assemble_plan(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
+                          tone=tone, tone_source=tone_source, steps=steps, t_start=t_start,
+                          r_mm=r_mm, chord_mm=float(out.recession_chord_m) / MM,
+                          rounded=simulated_mm[1], residual=residual,
+                          rounded_residual=rounded_residual,
+                          at_cap=capped if exceeds else None, exceeds=exceeds,
+                          recession_iterations=int(out.recession.iterations))
 
 
 def plan_for_pathology(pm: PatientModel, act, path: PathologyModel, muscle: str, kind: str,
@@ -516,6 +636,21 @@ def plan_for_pathology(pm: PatientModel, act, path: PathologyModel, muscle: str,
         path.pathology_mask)
     at_cap = capped if exceeds else None
     t4 = time.perf_counter()
+    steps = {**steps,
+             "recession": dataclasses.asdict(StepInfo(int(rec.iterations), t3 - t2)),
+             "simulation": dataclasses.asdict(StepInfo(3, t4 - t3))}
+    return _assemble_plan(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
+                          tone=tone, tone_source=tone_source, steps=steps, t_start=t_start,
+                          r_mm=r_mm, chord_mm=chord_mm, rounded=rounded, residual=residual,
+                          rounded_residual=rounded_residual, at_cap=at_cap, exceeds=exceeds,
+                          recession_iterations=int(rec.iterations))
+
+
+def _assemble_plan(pm, act, path, muscle, kind, deviation_pd, cap, *, alpha, tone,
+                   tone_source, steps, t_start, r_mm, chord_mm, rounded, residual,
+                   rounded_residual, at_cap, exceeds, recession_iterations) -> Plan:
+    """The Plan record (advice, units) from a plan's computed values (either planner)."""
+    ratio = path.force_ratio
     if exceeds:
         advice = (
             f"The {r_mm:.1f} mm {muscle} recession this deviation needs exceeds the {cap:g} mm "
@@ -552,9 +687,7 @@ def plan_for_pathology(pm: PatientModel, act, path: PathologyModel, muscle: str,
         exceeds_cap=exceeds,
         residual_at_cap=at_cap,
         advice=advice,
-        steps={**steps,
-               "recession": dataclasses.asdict(StepInfo(int(rec.iterations), t3 - t2)),
-               "simulation": dataclasses.asdict(StepInfo(3, t4 - t3))},
+        steps=steps,
         wall_time_s=time.perf_counter() - t_start,
         pathology=path.pathology,
         pathology_muscle=path.muscle,
@@ -569,25 +702,32 @@ def plan_for_pathology(pm: PatientModel, act, path: PathologyModel, muscle: str,
 
 def simulate(recession_mm: float, deviation_pd: float, kind: str = "exo", *,
              muscle: str | None = None, patient=None, cap_mm: float | None = None,
-             pulleys: str = "active", alpha: float = DEFAULT_ALPHA, tone: float | None = None,
-             calibration=None, solver: str = "proxsuite", pathology: str = DEFAULT_PATHOLOGY,
-             force_law: str | None = None, objective: str | None = None,
-             paths: str | None = None) -> Simulation:
+             options: ModelOptions | None = None, **option_keywords) -> Simulation:
     """What-if: the deviation left by a given recession (mm of sclera) of the eye whose
-    pathology explains ``deviation_pd``. A recession beyond the cap is refused."""
-    tone, _ = resolve_tone(tone, calibration)
-    alpha, tone, solver = check_solver_input(alpha, tone, solver)
+    pathology explains ``deviation_pd``. A recession beyond the cap is refused. ``options``
+    and the option keywords as in :func:`plan`."""
+    opts = model_options(options, **option_keywords)
+    tone, _ = resolve_tone(opts.tone, opts.calibration)
+    alpha, tone, solver = check_solver_input(opts.alpha, tone, opts.solver)
     muscle = check_pathology_input(deviation_pd, kind, muscle)
-    check_pathology(pathology)
+    pathology = opts.pathology
     cap = recession_cap_mm(muscle, cap_mm)
     r = check_recession_mm(recession_mm, muscle, cap)
-    pm = resolve_patient(patient, pulleys, force_law, objective, paths)
-    act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
-    path = explain_deviation(pm, act.activations, muscle, kind, float(deviation_pd), pathology,
-                             alpha=alpha, tone=tone, solver=solver)
+    pm = resolve_patient(patient, opts.pulleys, opts.force_law, opts.objective, opts.paths)
     mask = MUSCLE_MASKS[muscle]
-    before, after, _ = simulate_recessions(pm, path.activations, mask, path.force_ratio,
-                                           [0.0, r, r], path.pathology_mask)
+    path = None
+    if solver == "proxsuite":  # the compiled planner's pathology and what-if (as plan's)
+        out, path = _run_plan_program(pm, muscle, kind, float(deviation_pd), cap, pathology,
+                                      alpha, tone, (0.0, r))
+        if path is not None:
+            before, after = _read_simulations(jax.tree.map(lambda x: x[3:], out.equilibria),
+                                              out.angles_rad[3:], [0.0, r])
+    if path is None:
+        act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
+        path = explain_deviation(pm, act.activations, muscle, kind, float(deviation_pd),
+                                 pathology, alpha=alpha, tone=tone, solver=solver)
+        before, after, _ = simulate_recessions(pm, path.activations, mask, path.force_ratio,
+                                               [0.0, r, r], path.pathology_mask)
     return Simulation(
         patient=pm.name if pm.path is None else str(pm.path),
         kind=kind,

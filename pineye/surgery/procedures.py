@@ -61,7 +61,7 @@ from .planning import KINDS, Deviation, plan, check_pathology_input, check_reces
 from .recession import RECESSION_SEARCH_RANGE_M, read_recession_fit
 from ..checks import choice, number, require_finite
 from ..units import MM
-from ..errors import InputError, NoSolutionError
+from ..errors import InputError, NoSolutionError, Status
 
 PROCEDURES = ("unilateral", "bilateral", "recess-resect")
 #: The options each procedure takes (keyword names of plan_procedure); another procedure's
@@ -329,7 +329,7 @@ def plan_bilateral(deviation_pd: float, kind: str = "exo", *, muscle=None, patie
         if not ok:
             raise NoSolutionError(
                 f"bilateral {muscle} recession: for the {e.role} eye's {e.share_pd:.1f} PD "
-                f"share, {why} in this model", reason="recession_range", value=e.share_pd)
+                f"share, {why} in this model", status=Status.AT_BOUND, solver="recession", value=e.share_pd)
         rounded = on_grid(r, cap)
         doses.append(MuscleDose(e.role, side, muscle, "recession", r, rounded,
                                 _chord_mm(e.healthy, muscle, rounded), cap, r > cap))
@@ -429,7 +429,7 @@ def plan_recess_resect(deviation_pd: float, kind: str = "exo", *, muscle=None, p
                 f"a {last.resection_mm:g} mm {antagonist} resection overcorrects {pd:g} PD on "
                 f"its own in this model, and no smaller one on the 0.5 mm grid leaves a "
                 f"recession within the {cap:g} mm cap: plan a one-muscle recession instead",
-                reason="resection_overcorrects", value=pd, bound=cap)
+                status=Status.AT_BOUND, solver="resection", value=pd, bound=cap)
         s = last.resection_mm
         r = last.recession_mm if last.recession_mm is not None else cap
         within = False

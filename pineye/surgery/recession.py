@@ -36,37 +36,45 @@ from ..model.insertions import recessed, recession_chord, with_insertion  # noqa
 from ..model.plant import net_torque
 from ..model.rotations import fick_from_rotation
 from ..units import NMM_PER_NM
+from ..solvers.result import TOLERANCES, SolverResult, Status, first_status
 
 # 0 to 20 mm of sclera: past ~20 mm a 12 mm globe's insertion is > 90 deg behind its
 # primary place; the straight-path muscle model has no meaning there.
 RECESSION_SEARCH_RANGE_M = (0.0, 20e-3)
-STEP_TOLERANCE_M = 1e-12
-MAX_ITERATIONS = 40
+STEP_TOLERANCE_M = TOLERANCES.recession_step_m
 MAX_STEP_M = 3e-3
-DEVIATION_TOLERANCE_RAD = 1e-11  # stage 2: |D(r*)| (5.7e-10 deg)
-MAX_DEVIATION_ITERATIONS = 20
+DEVIATION_TOLERANCE_RAD = TOLERANCES.recession_rad  # stage 2: |D(r*)| (5.7e-10 deg)
 
 
 def read_recession_fit(fit) -> tuple[float, str | None]:
     """(r* in mm, None) for a fit that found r*, or (where it stopped, why not): the one
     reading of a :class:`RecessionFit` every planner uses."""
     r_mm = float(fit.recession_m) * 1e3
-    if not math.isfinite(r_mm):
+    status = fit.status_of()
+    if status == Status.DIVERGED or not math.isfinite(r_mm):
         return r_mm, "the recession fit diverged"
-    if bool(fit.at_bound) and r_mm <= 0.0:
+    if status == Status.AT_BOUND and r_mm <= 0.0:
         return r_mm, "overcorrects without any recession"
-    if bool(fit.at_bound) or not bool(fit.converged):
+    if status != Status.CONVERGED:
         return r_mm, (f"no recession up to {RECESSION_SEARCH_RANGE_M[1] * 1e3:g} mm corrects it "
                       f"(the search stopped at {r_mm:.2f} mm)")
     return r_mm, None
 
 
-class RecessionFit(NamedTuple):
-    recession_m: jax.Array  # r* (arc length along the sclera, m)
+class RecessionFitInfo(NamedTuple):
+    """The recession fit's extras (``aux`` of its :class:`SolverResult`, whose ``value`` is
+    r*, the arc length along the sclera in m, read also as ``recession_m``, and whose
+    ``residual`` is |D(r*)| in rad). Status: CONVERGED, DIVERGED, AT_BOUND (r* pinned at a
+    bound of the search range: no recession in it corrects the deviation), INNER_FAILED
+    (the last equilibrium did not converge), MAX_ITERATIONS."""
+
     residual_torque_nm: jax.Array  # (3,) tau_net at primary gaze after r*
-    iterations: jax.Array
-    converged: jax.Array  # Gauss-Newton step below STEP_TOLERANCE_M
     at_bound: jax.Array  # r* pinned at a bound of RECESSION_SEARCH_RANGE_M
+    value_name = "recession_m"
+
+
+#: The recession fit's result type: a :class:`~pineye.solvers.result.SolverResult`.
+RecessionFit = SolverResult
 
 
 def primary_torque_after(patient, activations, muscle_mask, recession_m):
@@ -113,7 +121,7 @@ def fit_recession(patient, activations, muscle_mask,
 
     def cond(state):
         _, k, size = state
-        return (size > STEP_TOLERANCE_M / radius) & (k < MAX_ITERATIONS)
+        return (size > STEP_TOLERANCE_M / radius) & (k < TOLERANCES.max_iterations)
 
     if start_m is None:
         phi, k, size = jax.lax.while_loop(cond, step, (phi_lo, 0, jnp.asarray(jnp.inf)))
@@ -150,7 +158,7 @@ def fit_recession(patient, activations, muscle_mask,
 
     def newton_cond(state):
         ph, _, j, dev, ok = state
-        return (jnp.abs(dev) > tolerance_rad) & (j < MAX_DEVIATION_ITERATIONS) & ok
+        return (jnp.abs(dev) > tolerance_rad) & (j < TOLERANCES.max_iterations) & ok
 
     phi, R_eq, j, _, _ = jax.lax.while_loop(
         newton_cond, newton_step, (phi, jnp.eye(3), 0, jnp.asarray(jnp.inf), jnp.asarray(True)))
@@ -159,5 +167,8 @@ def fit_recession(patient, activations, muscle_mask,
     residual = primary_torque_after(patient, activations, muscle_mask, r)
     off = jnp.abs(dev) > 10 * tolerance_rad
     at_bound = (phi >= phi_hi) | ((phi <= phi_lo) & off)
-    converged = (size <= STEP_TOLERANCE_M / radius) & eq.converged & ~off
-    return RecessionFit(r, residual, k + j, converged, at_bound)
+    status = first_status((~jnp.isfinite(r), Status.DIVERGED), (at_bound, Status.AT_BOUND),
+                          (~eq.converged, Status.INNER_FAILED),
+                          (~(size <= STEP_TOLERANCE_M / radius) | off, Status.MAX_ITERATIONS))
+    return SolverResult(r, status, k + j, jnp.abs(dev),
+                        RecessionFitInfo(residual, at_bound))

@@ -74,7 +74,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import InputError, NoSolutionError
+from ..errors import InputError, NoSolutionError, Status
 from ..model.patient import MUSCLES
 from ..model.rotations import fick_from_rotation
 from ..solvers.activation import DEFAULT_ALPHA
@@ -406,7 +406,7 @@ def _nominal(st: _Setting, resection_mm: float = 0.0):
     r_mm, why = read_recession_fit(rec)
     if why is not None:
         raise NoSolutionError(f"{st.muscle} recession for {st.target_pd:g} PD in this eye: {why}",
-                              reason="recession_range", value=st.deviation_pd)
+                              status=Status.AT_BOUND, solver="recession", value=st.deviation_pd)
     return path, r_mm, sick
 
 
@@ -554,7 +554,7 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
     every = candidate_doses(GRID_MM, cap, None)  # one shape per cap: one compilation
     if every.size == 0:
         raise NoSolutionError(f"no 0.5 mm grid dose lies within the {cap:g} mm cap",
-                              reason="no_candidate", value=r_mm, bound=cap)
+                              status=Status.INFEASIBLE, solver="uncertainty", value=r_mm, bound=cap)
     shown = np.isin(every, candidate_doses(nominal_opt, cap, window_mm))
     doses_j = jnp.asarray(every * MM)
     s_m = jnp.asarray(resection_mm * MM)
@@ -582,7 +582,7 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
     n_valid = int(valid.sum())
     if n_valid == 0:
         raise NoSolutionError(f"none of the {n} drawn eyes has a pathology explaining "
-                              f"{st.deviation_pd:g} PD", reason="no_valid_draw",
+                              f"{st.deviation_pd:g} PD", status=Status.INFEASIBLE, solver="uncertainty",
                               value=st.deviation_pd)
     post = _relative_pd(h, st.eyes)[valid]  # (n_valid, k), + = exo
     ok = np.asarray(ok)[valid]
@@ -720,7 +720,7 @@ def nine_gaze_band(deviation_pd: float, kind: str = "exo", *, recession_mm: floa
     valid = drawn.valid & ok.all(axis=1)
     if not valid.any():
         raise NoSolutionError(f"none of the {n} drawn eyes has a stable post-operative gaze in "
-                              "every position", reason="no_valid_draw", value=st.deviation_pd)
+                              "every position", status=Status.INFEASIBLE, solver="uncertainty", value=st.deviation_pd)
     d = d[valid]
     with np.errstate(invalid="ignore"):
         hp, vp, td = pd_from_rad(d[..., 0]), pd_from_rad(d[..., 1]), np.degrees(d[..., 2])

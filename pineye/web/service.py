@@ -185,6 +185,12 @@ class PlanRequest:
         return dict(pathology=self.pathology, force_law=self.force_law,
                     objective=self.objective, paths=self.paths)
 
+    def model_options(self):
+        """The model choices as one validated :class:`pineye.options.ModelOptions`."""
+        from ..options import ModelOptions
+
+        return ModelOptions(**self.model_kwargs())
+
 
 def _text(form, name: str) -> str:
     value = form.get(name)
@@ -385,7 +391,7 @@ class PlanResult:
 def _plan_unilateral(req: PlanRequest, pm):
     """`pineye plan` (cli_clinical.plan_command) with the patient model passed through."""
     p = _planning.plan(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm,
-                       **req.model_kwargs())
+                       options=req.model_options())
     report, d, text = _cli_clinical.unilateral_outputs(p, lateral_deg=DEFAULT_LATERAL_DEG,
                                                        patient=pm)
     return p, report, d, text

@@ -1,0 +1,114 @@
+r"""The compiled planner: a whole one-muscle plan as one jitted program over the patient pytree.
+
+:func:`plan_program` runs, inside one XLA program (no host round trip, nothing eager):
+
+1. the healthy activations holding primary gaze: the activation QP solved by the JAX
+   active-set method (:func:`pineye.solvers.boxqp.gaze_activations`, KKT-checked);
+2. the pathology explaining the measured deviation :math:`D_{meas} = \pm\arctan(PD/100)`:
+   ``"comitant"``, the command of :func:`pineye.surgery.pathology.comitant_command` with its
+   offset fitted (:func:`~pineye.surgery.pathology.fit_comitant`); ``"overacting"`` or
+   ``"paretic"``, the carrier's force ratio (:func:`~pineye.surgery.pathology.fit_force_ratio`);
+3. the recession r* zeroing the deviation (:func:`pineye.surgery.recession.fit_recession`)
+   and its chord (m);
+4. the three what-ifs of a plan: the equilibria after r*, after r* on the 0.5 mm grid (not
+   beyond the cap) and after the cap (when r* exceeds it; r* again otherwise), and two
+   recessions given by the caller (the what-if of :func:`pineye.surgery.planning.simulate`).
+
+Every solve returns a :class:`~pineye.solvers.result.SolverResult`; the host reads the
+whole :class:`PlanProgramResult` in one transfer and raises the error of the first step
+whose status is not CONVERGED (:func:`pineye.surgery.planning.plan`). The only static
+argument is whether the pathology is comitant (it chooses which fit is traced; overacting
+and paretic differ only in data: the carrier's mask and range); the patient, the
+deviation, the masks, the cap, alpha and tone are data, so one compilation per kind serves
+every plan, and ``jax.vmap(plan_program, ...)`` (:data:`batched_plan_program`) serves a
+batch of patients.
+
+A plan whose healthy or comitant QP fails its KKT test in JAX is re-planned by the host
+pipeline with proxsuite (the reference solver); the tests compare the two on every
+activation.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..solvers.boxqp import gaze_activations
+from ..solvers.result import SolverResult
+from ..units import MM
+from .kernels import simulate_recession_angles
+from .operations import GRID_MM
+from .pathology import fit_comitant, fit_force_ratio, with_force_ratio
+from .recession import fit_recession, recession_chord
+
+
+class PlanProgramResult(NamedTuple):
+    """Everything one plan computes (arrays, SI: m, rad, N·m; leading batch axis under vmap)."""
+
+    healthy_activations: jax.Array  # (6,) activations holding primary gaze (healthy eye)
+    healthy_residual_torque_nm: jax.Array  # (3,) A a + b at them
+    healthy_kkt: jax.Array  # the box-QP KKT residual (scaled N·mm units)
+    healthy_qp_ok: jax.Array  # it passed the KKT test
+    pathology: SolverResult  # the comitant offset or the force ratio fit
+    patient_activations: jax.Array  # (6,) the patient's command in primary gaze
+    force_ratio: jax.Array  # the carrier's F_max / nominal (1 for comitant)
+    recession: SolverResult  # r* (m of sclera)
+    recession_chord_m: jax.Array  # the chord of r* (m)
+    simulated_m: jax.Array  # (5,) the simulated recessions: r*, rounded, cap-or-r*, extra (m)
+    exceeds_cap: jax.Array  # r* > cap
+    equilibria: SolverResult  # (5,) equilibria after each simulated recession
+    angles_rad: jax.Array  # (5, 3) their (horizontal, vertical, torsion) angles, clinical signs
+
+
+def on_grid_array(value_mm, cap_mm):
+    """:func:`pineye.surgery.operations.on_grid` in JAX: ``value_mm`` on the 0.5 mm grid
+    (halves up), not beyond ``cap_mm`` (mm)."""
+    top = jnp.floor(cap_mm / GRID_MM + 1e-9) * GRID_MM
+    return jnp.minimum(jnp.floor(value_mm / GRID_MM + 0.5 + 1e-12) * GRID_MM, top)
+
+
+def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, alpha, tone,
+                 extra_m, comitant: bool) -> PlanProgramResult:
+    """One plan (module docstring), pure JAX. ``target_rad``: the measured horizontal
+    deviation (rad, + = exo); ``mask``: one-hot (6,) of the operated muscle;
+    ``carrier_mask``: one-hot of the muscle carrying the force ratio (ignored for
+    comitant); ``ratio_range``: (2,) its bounds; ``cap_mm``: the recession cap (mm);
+    ``comitant`` (static): the comitant pathology (True) or a force ratio of the carrier
+    (False: overacting or paretic, which differ only in carrier and range)."""
+    A, b, healthy, qp_ok, kkt = gaze_activations(patient, alpha, tone)
+    if comitant:
+        fit = fit_comitant(patient, alpha, tone, target_rad)
+        acts, ratio, pmask = fit.activations, jnp.asarray(1.0), mask
+    else:
+        fit = fit_force_ratio(patient, healthy, carrier_mask, target_rad,
+                              (ratio_range[0], ratio_range[1]))
+        acts, ratio, pmask = healthy, fit.value, carrier_mask
+    sick = with_force_ratio(patient, pmask, ratio)
+    rec = fit_recession(sick, acts, mask)
+    r_m = rec.value
+    r_mm = r_m * 1e3
+    exceeds = r_mm > cap_mm
+    simulated = jnp.concatenate([jnp.stack([r_mm, on_grid_array(r_mm, cap_mm),
+                                            jnp.where(exceeds, cap_mm, r_mm)]) * MM,
+                                 jnp.asarray(extra_m, dtype=float)])
+    eqs, angles = simulate_recession_angles(patient, acts, mask, ratio, simulated, pmask)
+    return PlanProgramResult(healthy, A @ healthy + b, kkt, qp_ok, fit, acts, ratio, rec,
+                             recession_chord(patient, mask, r_m), simulated, exceeds, eqs,
+                             angles)
+
+
+#: The compiled planner (static: whether the pathology is comitant).
+jit_plan_program = jax.jit(plan_program, static_argnames=("comitant",))
+
+
+@partial(jax.jit, static_argnames=("comitant",))
+def batched_plan_program(patients, targets_rad, mask, carrier_mask, ratio_range, cap_mm,
+                         alpha, tone, extra_m, comitant: bool) -> PlanProgramResult:
+    """:func:`plan_program` over a stacked batch of patients and their deviations (one
+    compiled, vmapped program; masks, range, cap, alpha and tone shared)."""
+    one = partial(plan_program, comitant=comitant)
+    return jax.vmap(one, in_axes=(0, 0, None, None, None, None, None, None, None))(
+        patients, targets_rad, mask, carrier_mask, ratio_range, cap_mm, alpha, tone, extra_m)
