@@ -126,8 +126,11 @@ def test_every_solve_returns_a_solver_result(patient, healthy_activations):
     fit = jit_fit_force_ratio(patient, healthy_activations, mask, jnp.asarray(0.2), (0.25, 4.0))
     rec = jit_fit_recession(patient, healthy_activations, mask)
     for result in (eq, fit, rec):
-        assert isinstance(result, SolverResult) and result.status_of() == Status.CONVERGED
+        assert isinstance(result, SolverResult)
         assert int(result.iterations) >= 0 and float(result.residual) >= 0.0
+    assert eq.status_of() == Status.CONVERGED and fit.status_of() == Status.CONVERGED
+    # the healthy eye needs no recession: r* is pinned at the search range's lower end
+    assert rec.status_of() == Status.AT_BOUND and float(rec.value) == 0.0
     assert eq.rotation is eq.value and fit.force_ratio is fit.value
     assert rec.recession_m is rec.value
 
