@@ -77,7 +77,8 @@ def test_esotropia_on_mr():
 def test_plan_is_json(plans):
     d = json.loads(plans[25].to_json())
     assert d["muscle"] == "LR" and d["rounded_recession_mm"] in (9.0, 9.5)
-    assert set(d["steps"]) == {"activation", "pathology", "recession", "simulation"}
+    steps = {"activation", "pathology", "recession", "simulation"}
+    assert steps <= set(d["steps"]) <= steps | {"program"}  # program: the compiled planner
     assert "NaN" not in plans[25].to_json()
 
 
