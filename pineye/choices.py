@@ -16,9 +16,11 @@ DEFAULT_PATHS = "straight"
 PATHOLOGIES = ("comitant", "overacting", "paretic")  # what explains a deviation
 DEFAULT_PATHOLOGY = "comitant"
 PROCEDURES = ("unilateral", "bilateral", "recess-resect")
+DEFAULT_ALPHA = 1e-3  # the activation QP's regularisation weight, (N·mm)^2 (pineye.solvers.activation)
+ALPHA_RANGE = (0.0, 1e6)  # the values of that weight a caller may give
 DEFAULT_DRAWS = 1000  # drawn eyes of a plan's uncertainty
 DEFAULT_SEED = 0
 DEFAULT_WINDOW_MM = 2.5  # the dose window of the decision table (mm either side)
 
 __all__ = ["FORCE_LAWS", "DEFAULT_FORCE_LAW", "DEFAULT_PATHS", "OBJECTIVES", "PULLEYS", "PATHS", "PATHOLOGIES", "DEFAULT_PATHOLOGY",
-           "PROCEDURES", "DEFAULT_DRAWS", "DEFAULT_SEED", "DEFAULT_WINDOW_MM"]
+           "PROCEDURES", "DEFAULT_ALPHA", "ALPHA_RANGE", "DEFAULT_DRAWS", "DEFAULT_SEED", "DEFAULT_WINDOW_MM"]

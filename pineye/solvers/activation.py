@@ -56,7 +56,7 @@ from ..model.plant import activation_torque_map, muscle_state
 from ..units import NMM_PER_NM
 from ..errors import InputError, SolverError
 
-DEFAULT_ALPHA = 1e-3
+from ..choices import ALPHA_RANGE, DEFAULT_ALPHA  # 1e-3 (N·mm)^2; (0, 1e6)
 DEFAULT_TONE = 0.10
 TORQUE_SCALE = NMM_PER_NM  # solve in N·mm
 PROXSUITE_EPS_ABS = 1e-12
@@ -167,7 +167,6 @@ def _solve_qpsolvers(H, g, solver: str):
 
 # The regularisation weight is dimensionless against |A a|^2 ~ 1e2 (N·m normalised); beyond
 # 1e6 the torque balance is ignored altogether.
-ALPHA_RANGE = (0.0, 1e6)
 
 
 def check_qp_parameters(alpha, tone) -> tuple[float, float]:
