@@ -18,11 +18,7 @@ ROWS = (
     "first plan in this process",
     "batch of 3 virtual patients, warm (vmap)",
     "per patient",
-    "activation maps + batched QP solve",
-    "activation QP fallbacks to proxsuite",
-    "pathology (vmap fit_force_ratio)",
-    "recession (vmap fit_recession + chord)",
-    "residual check (vmap equilibrium)",
+    "the compiled plan program under vmap",  # the batch is one program: one step
     "alternative: 3 QPs by proxsuite in a loop",
     "physical virtual patients",
     "converged",

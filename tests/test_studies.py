@@ -176,9 +176,11 @@ def test_calibration_is_reproducible_and_fits_only_the_tone(tmp_path):
                for ev in r1.scan)
     assert j1["after"]["mean_interval_error_mm"] <= j1["before"]["mean_interval_error_mm"]
     assert j1["before"]["tone"] == DEFAULT_TONE
-    # the recorded recessions are the planner's at the fitted tone; the plant is unchanged
+    # the recorded recessions are the planner's at the fitted tone (the calibration's batch
+    # and plan()'s compiled program are two converged solves of one problem: the same r* to
+    # the regression tolerance, 1e-6 mm); the plant is unchanged
     p = planning.plan(20, tone=r1.tone)
-    assert j1["after"]["recessions_mm"]["20"] == pytest.approx(p.recession_mm, abs=1e-9)
+    assert j1["after"]["recessions_mm"]["20"] == pytest.approx(p.recession_mm, abs=1e-6)
     np.testing.assert_array_equal(np.asarray(planning.resolve_patient(None).patient.f_max), f_max)
     assert {"table", "sources", "method", "date", "pineye_version"} <= set(j1)
     assert (tmp_path / "report_0" / "calibration_scan.csv").is_file()

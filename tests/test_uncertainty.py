@@ -170,7 +170,7 @@ def test_two_muscle_nominal_rows_are_the_plans():
     (dict(draws=0), "draws must be an integer between 1 and"),
     (dict(draws=2.5), "draws must be an integer between 1 and"),
     (dict(seed=-1), "seed must be a non-negative integer"),
-    (dict(window_mm=-1.0), "dose window must be a non-negative number of mm"),
+    (dict(window_mm=-1.0), "the dose window \\(mm\\) must be >= 0 mm"),
     (dict(deviation_pd=-3.0), "deviation must be a positive number")])
 def test_bad_input_is_named(kw, expected):
     args = {"deviation_pd": 25.0, "draws": DRAWS, **kw}

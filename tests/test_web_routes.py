@@ -303,11 +303,12 @@ XXE = DEFAULT_PATIENT_FILE.read_text().replace(
 
 
 @pytest.mark.parametrize("content, words", [
-    (XXE.replace('description="', 'description="&xxe;', 1).encode(), "external entity"),
-    (XXE.replace("</robot>", "<x>&xxe;</x></robot>", 1).encode(), "not well-formed XML"),
+    # the input rule refuses any document type or entity declaration before parsing
+    (XXE.replace('description="', 'description="&xxe;', 1).encode(), "declares a document type"),
+    (XXE.replace("</robot>", "<x>&xxe;</x></robot>", 1).encode(), "declares a document type"),
     (('<?xml version="1.0"?><!DOCTYPE l [<!ENTITY a "aaaaaaaaaa">'
       + "".join(f'<!ENTITY {c} "{("&" + p + ";") * 10}">' for p, c in zip("abcdefgh", "bcdefghi"))
-      + ']><robot name="&i;"/>').encode(), "amplification"),
+      + ']><robot name="&i;"/>').encode(), "declares a document type"),
     (b"\xff\xfe not text", "cannot be read"),
     (b"this is not xml", "not well-formed XML"),
     (b"<robot/>", "no <link name='globe'>"),

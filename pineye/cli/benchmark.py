@@ -35,6 +35,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from .common import output_file
 from ..errors import InputError, SolverError
 
 COLD_COMMAND = "import pineye.surgery.planning as p; p.plan(25,'exo')"
@@ -76,7 +78,6 @@ REFERENCE_PIPELINE_S = 18.3
 RECESSION_AGREEMENT_MM = 1e-3
 FORCE_RATIO_AGREEMENT_REL = 1e-6
 STEPS = ("activation", "pathology", "recession", "simulation")
-BATCH_STEPS = ("activation_map", "activation_qp", "pathology", "recession", "simulation")
 
 
 # ----------------------------------------------------------------------------- machine
@@ -610,9 +611,10 @@ def format_table(r: dict) -> str:
               "activation_qp": f"activation QP fallbacks to proxsuite ({b['qp_fallbacks']})",
               "pathology": "pathology (vmap fit_force_ratio)",
               "recession": "recession (vmap fit_recession + chord)",
-              "simulation": "residual check (vmap equilibrium)"}
-    for s in BATCH_STEPS:
-        row(f"  {labels[s]}", f"{b['steps_s'][s]:.3f} s")
+              "simulation": "residual check (vmap equilibrium)",
+              "program": "the compiled plan program under vmap (QP, pathology, recession, check)"}
+    for s, seconds in b["steps_s"].items():  # the steps the batch planner reports
+        row(f"  {labels.get(s, s)}", f"{seconds:.3f} s")
     row(f"  alternative: {b['n']} QPs by proxsuite in a loop", f"{b['qp_loop_s']:.3f} s "
         f"({b['qp_loop_solved']}/{b['n']} solved)")
     row("  physical virtual patients (loader's checks)", f"{b['physical']}/{b['n']}")
@@ -749,7 +751,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "older release's venv/bin/python): its benchmark is run in the same "
                         "run with the same sizes and the figures are printed as ratios")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
-    parser.add_argument("--out", type=Path, metavar="FILE", help="also write the output here")
+    parser.add_argument("--out", type=output_file, metavar="FILE", help="also write the output here")
     parser.add_argument("--force", action="store_true", help="overwrite --out")
 
 

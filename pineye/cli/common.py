@@ -16,6 +16,18 @@ EXIT_NO_SOLUTION = 3  # the model has no answer (a NoSolutionError)
 # ----------------------------------------------------------------------------- formatting
 
 
+def output_file(text: str) -> Path:
+    """The argparse type of a flag that names a file to write: a path, refused when it ends
+    in a separator (it names a directory; ``Path`` would silently drop the separator and
+    write a file of that name). The output rule (:mod:`pineye.outputs`) checks the rest."""
+    import os
+
+    if text.endswith(("/", os.sep)):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} ends in a path separator: it names a directory, not a file to write")
+    return Path(text)
+
+
 def describe_pathology(p) -> str:
     """One line naming a plan's (or simulation's) pathology."""
     if p.pathology == "comitant":

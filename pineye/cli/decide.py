@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from .common import output_file
+
 from ..errors import InputError
 
 
@@ -32,7 +34,7 @@ def add_decision_flags(parser: argparse.ArgumentParser) -> None:
                    "(default %(default)s; 0 = the nominal only)")
     g.add_argument("--all-doses", action="store_true",
                    help="every grid dose from 0.5 mm to the cap (instead of --window)")
-    g.add_argument("--plot", type=Path, metavar="PNG",
+    g.add_argument("--plot", type=output_file, metavar="PNG",
                    help="write the probability-vs-dose plot of --uncertainty here")
     g.add_argument("--measurements", type=Path, metavar="FILE",
                    help="measured deviations (CSV or JSON: position, horizontal_pd, "

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .common import output_file
+
 
 def cmd_export(args) -> str:
     import numpy as np
@@ -61,7 +63,7 @@ def register(subparsers) -> None:
     from ..choices import DEFAULT_FORCE_LAW, DEFAULT_PATHS, FORCE_LAWS, PATHS, PULLEYS
 
     p = subparsers.add_parser("export", help=COMMANDS["export"])
-    p.add_argument("--osim", type=Path, required=True, metavar="FILE", help="the .osim to write")
+    p.add_argument("--osim", type=output_file, required=True, metavar="FILE", help="the .osim to write")
     p.add_argument("--patient", type=Path, help="patient URDF (default: the bundled emmetropic eye)")
     p.add_argument("--activations", choices=("healthy", "zero"), default="healthy",
                    help="default activations in the model: a_healthy holding primary gaze with "
@@ -80,7 +82,7 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("import", help=COMMANDS["import"])
     p.add_argument("--osim", type=Path, required=True, metavar="FILE")
-    p.add_argument("--out", type=Path, required=True, metavar="PATIENT.urdf")
+    p.add_argument("--out", type=output_file, required=True, metavar="PATIENT.urdf")
     p.add_argument("--side", choices=("right", "left"), default="right")
     p.add_argument("--name")
     p.add_argument("--active-pulleys", action="store_true",

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from .common import output_file
+
 
 def cmd_describe(args) -> str:
     from ..clinical.describe import describe_patient, format_description
@@ -120,6 +122,8 @@ def register(sub) -> None:
                         "(Clark & Demer 2018; -0.15 mm/mm of axial length posteriorly)")
     p.add_argument("--side", choices=("right", "left"), default="right")
     p.add_argument("--name")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=output_file, required=True,
+                   help="the URDF to write (a path ending in a separator names a directory "
+                   "and is refused)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=cmd_patient)

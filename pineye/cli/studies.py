@@ -11,6 +11,8 @@ from __future__ import annotations
 import importlib
 import math
 from pathlib import Path
+
+from .common import output_file
 from ..errors import InputError
 
 # Study modules of pineye.studies that bring their own CLI: each exposes
@@ -295,7 +297,7 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("calibrate", help=COMMANDS["calibrate"])
     _table_flag(p)
-    p.add_argument("--out", type=Path, metavar="FILE",
+    p.add_argument("--out", type=output_file, metavar="FILE",
                    help="where to write the calibration (default: "
                         "~/.config/pineye/calibration.json; never the installed package). "
                         "Plans use it when given it: --calibration FILE")

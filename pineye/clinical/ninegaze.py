@@ -208,10 +208,17 @@ def _plan_arguments(params: dict, patient) -> dict:
     if bad:
         raise InputError(f"incomitance_report: the plan arguments' keys must be names, got "
                          f"{bad[0]!r}")
+    from ..options import FIELDS
+
+    sig = inspect.signature(plan)
+    named = [n for n, p in sig.parameters.items() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+    known = ", ".join(named + list(FIELDS))  # plan()'s own arguments, then its options
     try:
-        inspect.signature(plan).bind(**params)
+        sig.bind(**params)
+        unknown = [k for k in params if k not in named and k not in FIELDS]
+        if unknown:
+            raise TypeError(f"got an unexpected keyword argument {unknown[0]!r}")
     except TypeError as exc:
-        known = ", ".join(inspect.signature(plan).parameters)
         raise InputError(f"incomitance_report: the dict of plan arguments does not fit plan() "
                          f"({exc}); plan() takes {known}") from None
     return params

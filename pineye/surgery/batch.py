@@ -244,9 +244,10 @@ def plan_batch(patients: Patient, deviations_pd, kind: str = "exo", *,
     patients: a stacked Patient (leading axis n); deviations_pd: (n,) measured deviations
     (PD > 0); kind: "exo" (LR) or "eso" (MR); alpha, tone, solver as in
     :func:`pineye.surgery.planning.plan`; qp: "batched" or "loop" (module docstring).
-    ``step_times_s`` holds the wall time (s) of each step: activation_map (vmapped torque
-    maps and, for qp="batched", the batched solve), activation_qp (the proxsuite calls: all
-    of them for "loop", the fallbacks for "batched"), pathology, recession, simulation.
+    ``step_times_s`` holds the wall time (s) of each step: with qp="batched" and proxsuite
+    as the reference solver, one step, "program" (the compiled plan program under vmap);
+    otherwise activation_map (vmapped torque maps), activation_qp (the proxsuite calls),
+    pathology, recession, simulation.
     """
 
     if kind not in OPERATED:

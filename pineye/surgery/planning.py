@@ -509,6 +509,10 @@ def plan(deviation_pd: float, kind: str = "exo", *, muscle: str | None = None, p
         compiled = plan_compiled(pm, muscle, kind, deviation_pd, cap, pathology, alpha=alpha,
                                  tone=tone, tone_source=tone_source, t_start=t_start)
         if compiled is not None:
+            if compiled.exceeds_cap:  # the same dose-response check as the host pipeline's
+                act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
+                check_dose_response(pm, act, compiled, pathology, alpha=alpha, tone=tone,
+                                    solver=solver)
             return compiled
     return plan_reference(pm, muscle, kind, deviation_pd, cap, pathology, alpha=alpha,
                           tone=tone, tone_source=tone_source, solver=solver, t_start=t_start)
@@ -611,8 +615,9 @@ def _run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, ton
                     "stable equilibrium gaze", status=status, solver="comitant",
                     value=deviation_pd)
             raise NoSolutionError(
-                f"the comitant command for {deviation_pd:g} PD did not converge "
-                f"(off by {pd_from_rad(float(fit.deviation_rad) - target):.2g} PD)",
+                f"no comitant command explains {deviation_pd:g} PD with alpha {alpha:g}, "
+                f"tone {tone:g}: the fit did not converge (off by "
+                f"{pd_from_rad(float(fit.deviation_rad) - target):.2g} PD)",
                 status=status, solver="comitant", value=deviation_pd)
         return out, PathologyModel(pathology, None, 1.0, np.asarray(out.patient_activations),
                                    float(fit.value), int(fit.iterations), mask)
