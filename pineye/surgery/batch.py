@@ -54,6 +54,7 @@ from ..solvers.activation import (DEFAULT_ALPHA, KKT_TOLERANCE, gaze_qp, qp_matr
 from ..solvers.equilibrium import equilibrium, equilibrium_without_tangent
 from ..solvers.versions import listing_rotation_array
 from .pathology import fit_force_ratio, with_force_ratio
+from ..model.innervation import composed_command
 from ..model.patient import MUSCLES, Patient
 from ..model.rotations import fick_from_rotation
 from .recession import fit_recession, recessed, recession_chord
@@ -218,7 +219,7 @@ _batched_residual = jax.jit(jax.vmap(_residual_after, in_axes=(0, 0, None, 0)))
 
 class ComitantFit(NamedTuple):
     offset_rad: jax.Array  # abduction offset of the command (exo +)
-    activations: jax.Array  # (6,) the command: the twin's activations holding gaze + offset
+    activations: jax.Array  # (6,) the aligned eye's command (pineye.model.innervation)
     rotation: jax.Array  # primary-gaze equilibrium of the eye under that command
     deviation_rad: jax.Array  # its horizontal deviation (+ = abduction)
     iterations: jax.Array
@@ -261,7 +262,9 @@ def fit_comitant(patient, alpha, tone, target_rad) -> ComitantFit:
     _, _, _, qp_ok = interior_qp(patient, alpha, tone, listing_rotation_array(offset, 0.0,
                                                                           patient.side))
     converged = ok & (jnp.abs(error) <= COMITANT_TOLERANCE_RAD)
-    return ComitantFit(offset, a, R, error + target_rad, k, converged, qp_ok)
+    # the command once aligned (what the recession fits hold): pineye.model.innervation
+    aligned = composed_command(a, interior_qp(patient, alpha, tone, jnp.eye(3))[2])
+    return ComitantFit(offset, aligned, R, error + target_rad, k, converged, qp_ok)
 
 
 batched_fit_comitant = jax.jit(jax.vmap(fit_comitant, in_axes=(0, None, None, 0)))

@@ -121,8 +121,11 @@ def fit_force_ratio(patient, activations, muscle_mask, target_rad,
 #   muscles, abnormal innervation, the accepted nature of comitant strabismus. The patient's
 #   eye receives, in every gaze, the healthy command for that gaze plus the deviation: the
 #   command holding the healthy twin at abduction theta + delta, delta = +-atan(PD/100)
-#   (exo +). Nothing is fitted: the unoperated eye sits at delta in every horizontal gaze.
-#   The surgery then changes the muscles, not the command.
+#   (exo +), for its horizontal recti, and the command of the eye's own orbital position
+#   for its cyclovertical muscles (vergence innervation is horizontal; vertical fusion holds
+#   the eye at the target's elevation: pineye.model.innervation). Nothing is fitted: the
+#   unoperated eye sits at delta in every horizontal gaze. The surgery then changes the
+#   muscles, and the cyclovertical share follows the eye to where the surgery puts it.
 # * ``overacting``: the operated muscle's F_max scaled up, the healthy command (the seed
 #   paper's; :func:`fit_force_ratio`).
 # * ``paretic``: the antagonist of the operated muscle weak, its F_max scaled down (a sixth

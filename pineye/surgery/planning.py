@@ -27,6 +27,7 @@ from .pathology import (DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE, check_pathology,
                         pathological_muscle, ratio_range_for)
 from ..model.forcelaw import check_force_law, force_law_name, with_force_law
 from ..model.objective import check_objective, objective_name, with_objective
+from ..model.innervation import composed_command
 from ..model.paths import check_paths, paths_name, with_paths
 from ..model.patient import MUSCLES, PULLEYS, PatientModel, load_patient
 from .kernels import (jit_fit_force_ratio, jit_fit_recession, jit_recession_chord, jit_simulate_recessions,
@@ -443,8 +444,11 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
                 f"the comitant command for {deviation_pd:g} PD did not converge "
                 f"(off by {pd_from_rad(error):.2g} PD)", reason="pathology_not_converged",
                 value=deviation_pd)
-        return PathologyModel(pathology, None, 1.0, np.asarray(cmd.activations), offset,
-                              iterations, mask)
+        # The command the recession fits hold is the one the eye receives once aligned:
+        # the horizontal recti's for gaze + offset, the cyclovertical muscles' for primary
+        # gaze (its own position; pineye.model.innervation).
+        aligned = composed_command(np.asarray(cmd.activations), np.asarray(healthy))
+        return PathologyModel(pathology, None, 1.0, aligned, offset, iterations, mask)
     fit, mask = fit_pathology(pm, healthy, carrier, kind, deviation_pd,
                               ratio_range_for(pathology))
     return PathologyModel(pathology, carrier, float(fit.force_ratio), np.asarray(healthy), 0.0,

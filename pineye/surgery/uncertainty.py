@@ -75,6 +75,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, NoSolutionError
+from ..model.innervation import composed_command
 from ..model.patient import MUSCLES
 from ..model.rotations import fick_from_rotation
 from ..solvers.activation import DEFAULT_ALPHA
@@ -178,13 +179,18 @@ def _batched_recession_from(sick, activations, mask, start_m):
                                                                             start_m)
 
 
-def _command(x, patient, alpha, tone, carrier_mask, comitant: bool):
+def _command(x, patient, alpha, tone, carrier_mask, comitant: bool, aligned: bool = False):
     """(command, eye) of one pathology with parameter x: comitant, the twin's command
-    holding abduction x (rad) and the eye as it is; else the healthy primary-gaze command
+    holding abduction x (rad) (``aligned``: its horizontal recti's share with the
+    cyclovertical muscles' of primary gaze, the aligned eye's command,
+    pineye.model.innervation) and the eye as it is; else the healthy primary-gaze command
     and the eye with the carrier's F_max x x."""
     if comitant:
         R = listing_rotation_array(x, 0.0, patient.side)
-        return batch.interior_qp(patient, alpha, tone, R)[2], patient
+        a = batch.interior_qp(patient, alpha, tone, R)[2]
+        if aligned:
+            a = composed_command(a, batch.interior_qp(patient, alpha, tone)[2])
+        return a, patient
     return batch.interior_qp(patient, alpha, tone)[2], with_force_ratio(patient, carrier_mask, x)
 
 
@@ -203,7 +209,7 @@ def _linearised_recession(theta, base, op_mask, ant_mask, carrier_mask, alpha, t
         return horizontal_deviation(equilibrium(a, eye).rotation, p_)
 
     def post(r, x, p_):
-        a, eye = _command(x, p_, alpha, tone, carrier_mask, comitant)
+        a, eye = _command(x, p_, alpha, tone, carrier_mask, comitant, aligned=True)
         eye = recessed(resected(eye, ant_mask, resection_m), op_mask, r)
         return horizontal_deviation(equilibrium(a, eye).rotation, p_)
 
@@ -226,8 +232,37 @@ def _gaze_one(healthy, eye, alpha, tone, command_h, target_h, v):
     return d, qp_ok & eq.converged & eq.stable & jnp.all(jnp.isfinite(d))
 
 
+#: steps of the cyclovertical share's fixed point in a drawn eye (pineye.model.innervation)
+OWN_POSITION_STEPS = 6
+
+
+def _gaze_one_own_position(healthy, eye, alpha, tone, command_h, target_h, v):
+    """:func:`_gaze_one` for a comitant eye: the horizontal recti's command of the gaze +
+    offset, the cyclovertical muscles' of the eye's own position, iterated
+    ``OWN_POSITION_STEPS`` times (pineye.model.innervation; the table's rule)."""
+    s = healthy.side
+    Rc = listing_rotation_array(command_h, v, s)
+    _, _, a, qp_ok = batch.interior_qp(healthy, alpha, tone, Rc)
+    eq = equilibrium_without_tangent(a, eye, Rc)
+
+    def step(_, carry):
+        R, ok = carry
+        Ro = listing_rotation_array(clinical_fick(R, s)[0], v, s)
+        _, _, own, own_ok = batch.interior_qp(healthy, alpha, tone, Ro)
+        e = equilibrium_without_tangent(composed_command(a, own), eye, Ro)
+        return e.rotation, ok & own_ok & e.converged & e.stable
+
+    R, ok = jax.lax.fori_loop(0, OWN_POSITION_STEPS, step,
+                              (eq.rotation, qp_ok & eq.converged & eq.stable))
+    d = clinical_fick(R, s) - clinical_fick(listing_rotation_array(target_h, v, s), s)
+    return d, ok & jnp.all(jnp.isfinite(d))
+
+
 _gazes_one_eye = jax.vmap(_gaze_one, in_axes=(None, None, None, None, 0, 0, 0))
 _batched_gazes = jax.jit(jax.vmap(_gazes_one_eye, in_axes=(0, 0, None, None, 0, None, None)))
+_batched_gazes_own_position = jax.jit(jax.vmap(
+    jax.vmap(_gaze_one_own_position, in_axes=(None, None, None, None, 0, 0, 0)),
+    in_axes=(0, 0, None, None, 0, None, None)))
 
 
 # ----------------------------------------------------------------------------- results
@@ -705,7 +740,8 @@ def nine_gaze_band(deviation_pd: float, kind: str = "exo", *, recession_mm: floa
     h = np.radians([p.horizontal_deg for p in positions]) * side  # this eye's abduction
     v = np.radians([p.vertical_deg for p in positions])
     offset = drawn.parameter if pathology == "comitant" else np.zeros(n)
-    d, ok = _batched_gazes(drawn.patients, eyes, st.alpha, st.tone,
+    gazes = _batched_gazes_own_position if pathology == "comitant" else _batched_gazes
+    d, ok = gazes(drawn.patients, eyes, st.alpha, st.tone,
                            jnp.asarray(h[None, :] + offset[:, None]), jnp.asarray(h),
                            jnp.asarray(v))
     d, ok = np.asarray(d), np.asarray(ok)
