@@ -158,9 +158,9 @@ def field_target_misses(ng: NineGaze) -> list[str]:
     the target, its source and the evidence that would decide it; empty when every
     applicable target is met. Applicable: after a horizontal surgery on an eye with no
     vertical deviation, the vertical (|V| <= 1 PD primary, <= 2 PD elsewhere; torsion <= 1
-    deg primary) and A/V (<= 5 PD change) targets; after surgery the side-gaze target
-    (lateral minus primary within +-5 PD, within [-5, +2] PD in abduction of an eye whose
-    LR was recessed); before surgery, an LR paresis's shape at 25 deg (the eso grows toward
+    deg primary) and A/V (<= 5 PD change) targets; after surgery of a comitant deviation the
+    side-gaze target (lateral minus primary within +-5 PD, within [-5, +2] PD in abduction
+    of an eye whose LR was recessed); before surgery, an LR paresis's shape at 25 deg (the eso grows toward
     the paretic eye's abduction by >= 10 PD and by at least as much as it falls toward
     adduction; adduction not exo; |V| <= 1 PD in primary)."""
     pre = {r.position: r for r in ng.preop}
@@ -191,7 +191,9 @@ def field_target_misses(ng: NineGaze) -> list[str]:
                            f" patterns fall to ~1 PD); {VERTICAL_DECIDES}")
         recessed_lr = {op.get("eye") for op in ng.operations
                        if op.get("muscle") == "LR" and op.get("action") == "recession"}
-        for gaze, eye_role in ((abd, "patient"), (add, "fellow")):
+        # the side-gaze data are of comitant strabismus (a palsy stays incomitant)
+        side_gazes = ((abd, "patient"), (add, "fellow")) if ng.pathology == "comitant" else ()
+        for gaze, eye_role in side_gazes:
             drift = post[gaze].horizontal_pd - post["primary"].horizontal_pd
             if eye_role in recessed_lr:
                 lo, hi = RECESSED_LR_ABDUCTION_PD
@@ -221,7 +223,11 @@ def field_target_misses(ng: NineGaze) -> list[str]:
         if abs(pre["primary"].vertical_pd) > VERTICAL_PRIMARY_PD:
             out.append(f"target missed: the paresis's vertical deviation "
                        f"{pre['primary'].vertical_pd:+.2f} PD in primary gaze (target <= "
-                       f"{VERTICAL_PRIMARY_PD:g}; Wong, Tweed & Sharpe 2002: 0.3 +- 0.8 PD)")
+                       f"{VERTICAL_PRIMARY_PD:g}; Wong, Tweed & Sharpe 2002: 0.3 +- 0.8 PD): "
+                       "a strength pathology keeps the whole command of the gaze, the "
+                       "cyclovertical share of primary gaze on an adducted eye; the comitant "
+                       "command's own-position share removes it there (`pineye study "
+                       "comitance`)")
     return out
 
 

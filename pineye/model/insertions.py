@@ -42,7 +42,9 @@ def held_at(patient, unoperated):
     sclera and leaves the line of action (:mod:`pineye.model.paths`). The arc from each
     anchor to its insertion is taken in the plane of the globe's centre, the anchor and the
     primary-gaze pulley (the plane a recession moves the insertion in): + toward the pulley
-    (a recession), - away (an advancement), 0 for an unoperated muscle."""
+    (a recession), - away (an advancement), 0 for an unoperated muscle. Wrapped paths
+    (``Patient.paths == "wrapped"``) follow their insertion whatever the anchor; only their
+    pulleys' coupling (:mod:`pineye.model.pulley`) is then held."""
     anchor = unoperated.path_anchor
 
     def arc(a, pulley, insertion):
