@@ -394,6 +394,14 @@ class PathologyModel:
     iterations: int
     pathology_mask: np.ndarray  # one-hot of ``muscle`` (the operated muscle's for comitant)
     vertical_offset_rad: float = 0.0  # comitant: elevation offset of the command (hyper +)
+    # comitant: the unoperated eye's command (the whole command for primary gaze + offset,
+    # where its cyclovertical share is its own position's); ``activations`` is the aligned
+    # eye's, which the recession fits hold (pineye.model.innervation). None: the same.
+    preop_activations: np.ndarray | None = None
+
+    @property
+    def unoperated_activations(self) -> np.ndarray:
+        return self.activations if self.preop_activations is None else self.preop_activations
 
 
 COMITANT_TOLERANCE_RAD = 1e-10
@@ -448,7 +456,8 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
         # the horizontal recti's for gaze + offset, the cyclovertical muscles' for primary
         # gaze (its own position; pineye.model.innervation).
         aligned = composed_command(np.asarray(cmd.activations), np.asarray(healthy))
-        return PathologyModel(pathology, None, 1.0, aligned, offset, iterations, mask)
+        return PathologyModel(pathology, None, 1.0, aligned, offset, iterations, mask,
+                              preop_activations=np.asarray(cmd.activations))
     fit, mask = fit_pathology(pm, healthy, carrier, kind, deviation_pd,
                               ratio_range_for(pathology))
     return PathologyModel(pathology, carrier, float(fit.force_ratio), np.asarray(healthy), 0.0,
@@ -590,8 +599,10 @@ def simulate(recession_mm: float, deviation_pd: float, kind: str = "exo", *,
     path = explain_deviation(pm, act.activations, muscle, kind, float(deviation_pd), pathology,
                              alpha=alpha, tone=tone, solver=solver)
     mask = MUSCLE_MASKS[muscle]
-    before, after, _ = simulate_recessions(pm, path.activations, mask, path.force_ratio,
-                                           [0.0, r, r], path.pathology_mask)
+    _, after, _ = simulate_recessions(pm, path.activations, mask, path.force_ratio,
+                                      [0.0, r, r], path.pathology_mask)
+    before = simulate_recessions(pm, path.unoperated_activations, mask, path.force_ratio,
+                                 [0.0, 0.0, 0.0], path.pathology_mask)[0]
     return Simulation(
         patient=pm.name if pm.path is None else str(pm.path),
         kind=kind,
