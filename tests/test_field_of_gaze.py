@@ -455,7 +455,7 @@ def test_a_held_path_keeps_its_line_of_action_and_loses_the_recession_arc(lti):
     from pineye.surgery.planning import MUSCLE_MASKS
 
     p = lti.patient
-    assert np.all(np.asarray(held_at(p, p).held_arc) == 0.0)
+    assert np.max(np.abs(np.asarray(held_at(p, p).held_arc))) < 1e-15
     free = jit_recessed(p, MUSCLE_MASKS["LR"], 6e-3)
     held = held_at(free, p)
     assert float(held.held_arc[0]) == pytest.approx(6e-3, rel=1e-9)

@@ -208,11 +208,11 @@ def field_target_misses(ng: NineGaze) -> list[str]:
                 out.append(f"target missed: {gaze} gaze minus primary {drift:+.2f} PD after "
                            f"surgery (target within +-{SIDE_GAZE_PD:g} PD; {SIDE_EVIDENCE}); "
                            f"{SIDE_DECIDES}")
-    if (ng.pathology == "paretic" and ng.kind == "eso"
-            and abs(ng.lateral_deg - PARESIS_LATERAL_DEG) < 1e-9):
+    if ng.pathology == "paretic" and ng.kind == "eso":
         grow = pre["primary"].horizontal_pd - pre[abd].horizontal_pd
         fall = pre[add].horizontal_pd - pre["primary"].horizontal_pd
-        if grow < PARESIS_GROWTH_PD or grow < fall:
+        at_25 = abs(ng.lateral_deg - PARESIS_LATERAL_DEG) < 1e-9  # the growth's datum
+        if at_25 and (grow < PARESIS_GROWTH_PD or grow < fall):
             out.append(f"target missed: the paresis's eso grows {grow:+.2f} PD toward "
                        f"abduction and falls {fall:+.2f} PD toward adduction at "
                        f"{PARESIS_LATERAL_DEG:g} deg (target: grows >= {PARESIS_GROWTH_PD:g} "
