@@ -311,7 +311,8 @@ def eye_in_version(e: EyeInVersion, h, v, cache: InnervationCache):
     to the eye's own orbital position (:mod:`pineye.model.innervation`)."""
     start, acts, targets, residual = eye_command(e, h, v, cache)
     eye, _ = eye_gaze_angles(start, acts, e.eye, what=f"{e.role} eye")
-    if e.command_rule == "gaze" or e.offset_kind == "constant":
+    if (e.command_rule == "gaze" or e.offset_kind == "constant"
+            or not (e.offset_deg or e.vertical_offset_deg)):  # only a comitant eye's offset
         return eye, targets, residual
     elevation = np.asarray(v, dtype=float) + e.vertical_offset_deg
     for _ in range(POSITION_MAX_ITERATIONS):
