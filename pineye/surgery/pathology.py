@@ -135,8 +135,9 @@ def comitant_command(patient, alpha, tone, offset_rad, vertical_offset_rad=0.0):
     activations (6,) holding the healthy twin at abduction ``offset_rad`` and elevation
     ``vertical_offset_rad`` (rad, clinical signs; the Listing rotation of those Fick
     angles), solved in JAX (:func:`pineye.solvers.boxqp.gaze_activations`); returns
-    (activations, the KKT test passed). The one definition of what the comitant patient's
-    eye receives: the planners (single, compiled, batched, uncertainty) call it."""
+    (activations, the KKT test passed). The one definition of what the unoperated comitant
+    eye receives (the planners, single, compiled, batched, uncertainty, call it); once
+    aligned its cyclovertical share is its own position's (:func:`aligned_command`)."""
     from ..solvers.boxqp import gaze_activations
     from ..solvers.versions import listing_rotation_array
 
