@@ -72,9 +72,9 @@ def test_comitant_refit_reproduces_the_deviation_in_every_draw():
     # each draw its own command (the offset itself hardly moves: the eye goes where it is
     # commanded, up to the QP's residual torque)
     assert np.std(np.asarray(drawn.activations), axis=0).max() > 1e-4
-    for i in range(8):
+    for i in range(8):  # the unoperated eye under its own command: the measured deviation
         eye = batch.patient_at(drawn.sick, i)
-        eq = equilibrium(drawn.activations[i], eye)
+        eq = equilibrium(drawn.unoperated_activations[i], eye)
         assert float(eye.side) * float(uncertainty.fick_from_rotation(eq.rotation)[0]) == \
             pytest.approx(st.target_rad, abs=1e-9)
     # the batched fit is the plan's fit (planning.explain_deviation) on that drawn eye
@@ -84,6 +84,8 @@ def test_comitant_refit_reproduces_the_deviation_in_every_draw():
                                       alpha=st.alpha, tone=st.tone, solver="proxsuite")
     assert offsets[3] == pytest.approx(path.offset_rad, abs=1e-8)
     assert np.asarray(drawn.activations[3]) == pytest.approx(path.activations, abs=1e-7)
+    assert np.asarray(drawn.unoperated_activations[3]) == pytest.approx(
+        path.unoperated_activations, abs=1e-7)
 
 
 ZERO_SD = {p: 0.0 for p in batch.PERTURBED_PARAMETERS}

@@ -462,7 +462,10 @@ def describe_pathology_refit(pathology: str, muscle: str) -> str:
 @dataclass(frozen=True)
 class DrawnEyes:
     """The drawn eyes with their pathology refitted: command (n, 6) and eye (stacked
-    Patient, pathology included) per draw; ``valid`` marks the usable draws."""
+    Patient, pathology included) per draw; ``valid`` marks the usable draws. The command
+    is the one the recession fits hold (comitant: the aligned eye's,
+    pineye.model.innervation); ``unoperated_activations`` the eye's before surgery
+    (comitant: the twin's command for gaze + offset; else the same)."""
 
     patients: object  # stacked Patient, unoperated, without pathology (the healthy twins)
     sick: object  # stacked Patient with the pathology's F_max (comitant: = patients)
@@ -471,6 +474,7 @@ class DrawnEyes:
     valid: np.ndarray
     dropped: dict
     times: dict
+    unoperated_activations: jax.Array | None = None
 
 
 def draw_eyes(st: _Setting, n: int, seed: int, sd=None) -> DrawnEyes:
@@ -488,6 +492,7 @@ def draw_eyes(st: _Setting, n: int, seed: int, sd=None) -> DrawnEyes:
         fit = batch.ready(batch.batched_fit_comitant(cohort.patients, st.alpha, st.tone, targets))
         act_ok, fitted = np.asarray(fit.qp_ok), np.asarray(fit.converged)
         acts, sick, param = fit.activations, cohort.patients, np.asarray(fit.offset_rad)
+        unoperated = fit.unoperated_activations
     else:
         acts, act_ok, _, _ = batch.batch_activations(cohort.patients, alpha=st.alpha,
                                                      tone=st.tone)
@@ -499,13 +504,14 @@ def draw_eyes(st: _Setting, n: int, seed: int, sd=None) -> DrawnEyes:
         fitted = np.asarray(fit.converged) & ~np.asarray(fit.at_bound)
         sick = batch.batched_with_force_ratio(cohort.patients, st.carrier_mask, fit.force_ratio)
         param = np.asarray(fit.force_ratio)
+        unoperated = acts
     t2 = time.perf_counter()
     times["activations"], times["pathology"] = t1 - t0, t2 - t1
     dropped = {"non_physical": int(np.sum(~physical)),
                "activation_failed": int(np.sum(physical & ~act_ok)),
                "no_pathology": int(np.sum(physical & act_ok & ~fitted))}
     return DrawnEyes(cohort.patients, sick, acts, param, physical & act_ok & fitted, dropped,
-                     times)
+                     times, unoperated)
 
 
 def _relative_pd(h_rad, eyes: int):
