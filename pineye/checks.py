@@ -81,6 +81,21 @@ def number(value, what: str, lo: float | None = None, hi: float | None = None, *
     return v
 
 
+
+def check_tone(tone) -> float:
+    """The planning tone as a float: an activation in [0, 1] (dimensionless)."""
+    return number(tone, "tone (activation)", 0.0, 1.0)
+
+
+def check_qp_parameters(alpha, tone) -> tuple[float, float]:
+    """alpha (the activation QP's regularisation weight, dimensionless against |A a|^2 ~ 1e2
+    in N·m normalised: beyond 1e6 the torque balance is ignored altogether, hence
+    ``ALPHA_RANGE``) and tone (the activation the regulariser pulls toward, in [0, 1]) as
+    floats, or InputError."""
+    from .choices import ALPHA_RANGE
+
+    return number(alpha, "alpha (QP regularisation)", *ALPHA_RANGE), check_tone(tone)
+
 def _range_text(lo, hi, lo_open, hi_open, u) -> str:
     if lo is None and hi is None:
         return ""

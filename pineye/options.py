@@ -21,9 +21,9 @@ import dataclasses
 import os
 from dataclasses import dataclass
 
-from .checks import choice, number, text
+from .checks import check_qp_parameters, check_tone, choice, text
 from .errors import InputError
-from .choices import (ALPHA_RANGE, DEFAULT_ALPHA, DEFAULT_PATHOLOGY, FORCE_LAWS, OBJECTIVES,
+from .choices import (DEFAULT_ALPHA, DEFAULT_PATHOLOGY, FORCE_LAWS, OBJECTIVES,
                       PATHOLOGIES, PATHS, PULLEYS)
 
 
@@ -61,12 +61,10 @@ class ModelOptions:
                 choice(value, name.replace("_", " "), allowed)
         if self.tone is not None and self.calibration is not None:
             raise InputError("give the planning tone once: tone or a calibration file, not both")
-        # the messages of pineye.solvers.activation.check_qp_parameters, without importing
-        # the solvers (the options sit below every layer that takes them)
-        object.__setattr__(self, "alpha", number(self.alpha, "alpha (QP regularisation)",
-                                                 *ALPHA_RANGE))
+        alpha, _ = check_qp_parameters(self.alpha, 0.0 if self.tone is None else self.tone)
+        object.__setattr__(self, "alpha", alpha)
         if self.tone is not None:
-            object.__setattr__(self, "tone", number(self.tone, "tone (activation)", 0.0, 1.0))
+            object.__setattr__(self, "tone", check_tone(self.tone))
         if self.calibration is not None:
             if not isinstance(self.calibration, (str, os.PathLike)):
                 raise InputError(f"a calibration file must be a path, got {self.calibration!r}")

@@ -56,7 +56,8 @@ from ..model.plant import activation_torque_map, muscle_state
 from ..units import NMM_PER_NM
 from ..errors import InputError, SolverError
 
-from ..choices import ALPHA_RANGE, DEFAULT_ALPHA  # 1e-3 (N·mm)^2; (0, 1e6)
+from ..choices import ALPHA_RANGE, DEFAULT_ALPHA  # noqa: F401  1e-3 (N·mm)^2; (0, 1e6)
+from ..checks import check_qp_parameters, check_tone  # noqa: F401  (the validators, re-exported)
 DEFAULT_TONE = 0.10
 TORQUE_SCALE = NMM_PER_NM  # solve in N·mm
 PROXSUITE_EPS_ABS = 1e-12
@@ -163,26 +164,6 @@ def _solve_qpsolvers(H, g, solver: str):
     if x is None:
         raise SolverError(f"QP solver {solver} found no solution")
     return np.asarray(x, dtype=float), None
-
-
-# The regularisation weight is dimensionless against |A a|^2 ~ 1e2 (N·m normalised); beyond
-# 1e6 the torque balance is ignored altogether.
-
-
-def check_qp_parameters(alpha, tone) -> tuple[float, float]:
-    """alpha (regularisation weight, dimensionless, in ``ALPHA_RANGE``) and tone (the
-    activation the regulariser pulls toward, in [0, 1]) as floats, or InputError."""
-    from ..checks import number
-
-    return (number(alpha, "alpha (QP regularisation)", *ALPHA_RANGE),
-            number(tone, "tone (activation)", 0.0, 1.0))
-
-
-def check_tone(tone) -> float:
-    """The planning tone as a float: an activation in [0, 1] (dimensionless)."""
-    from ..checks import number
-
-    return number(tone, "tone (activation)", 0.0, 1.0)
 
 
 def solve_activation_qp(A, b, *, alpha: float = DEFAULT_ALPHA, tone: float = DEFAULT_TONE,

@@ -505,17 +505,18 @@ def plan(deviation_pd: float, kind: str = "exo", *, muscle: str | None = None, p
     cap = recession_cap_mm(muscle, cap_mm)
     pm = resolve_patient(patient, opts.pulleys, opts.force_law, opts.objective, opts.paths)
 
+    result = None
     if solver == "proxsuite":
-        compiled = plan_compiled(pm, muscle, kind, deviation_pd, cap, pathology, alpha=alpha,
-                                 tone=tone, tone_source=tone_source, t_start=t_start)
-        if compiled is not None:
-            if compiled.exceeds_cap:  # the same dose-response check as the host pipeline's
-                act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
-                check_dose_response(pm, act, compiled, pathology, alpha=alpha, tone=tone,
-                                    solver=solver)
-            return compiled
-    return plan_reference(pm, muscle, kind, deviation_pd, cap, pathology, alpha=alpha,
-                          tone=tone, tone_source=tone_source, solver=solver, t_start=t_start)
+        result = plan_compiled(pm, muscle, kind, deviation_pd, cap, pathology, alpha=alpha,
+                               tone=tone, tone_source=tone_source, t_start=t_start)
+    if result is None:
+        result = plan_reference(pm, muscle, kind, deviation_pd, cap, pathology, alpha=alpha,
+                                tone=tone, tone_source=tone_source, solver=solver,
+                                t_start=t_start)
+    if result.exceeds_cap:  # beyond the cap: is the dose still monotone in the deviation?
+        act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
+        check_dose_response(pm, act, result, pathology, alpha=alpha, tone=tone, solver=solver)
+    return result
 
 
 def plan_reference(pm: PatientModel, muscle: str, kind: str, deviation_pd: float, cap: float,
@@ -534,12 +535,8 @@ def plan_reference(pm: PatientModel, muscle: str, kind: str, deviation_pd: float
     steps = {"activation": dataclasses.asdict(StepInfo(int(act.iterations or 0), t1 - t0)),
              "pathology": dataclasses.asdict(StepInfo(path.iterations,
                                                       time.perf_counter() - t1))}
-    result = plan_for_pathology(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
-                                tone=tone, tone_source=tone_source, steps=steps,
-                                t_start=t_start)
-    if result.exceeds_cap:
-        check_dose_response(pm, act, result, pathology, alpha=alpha, tone=tone, solver=solver)
-    return result
+    return plan_for_pathology(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
+                              tone=tone, tone_source=tone_source, steps=steps, t_start=t_start)
 
 
 # The deviation step of the dose-response check: the smallest step of a clinical prism bar.
