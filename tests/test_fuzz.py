@@ -1456,21 +1456,21 @@ def test_api_cases_of_the_issue(patient_model):
         with pytest.raises(InputError, match="patient (file )?must be a"):
             plan(20, "exo", patient=patient)
     for value in (HUGE, 1j, np.array([0.1, 0.2])):
-        with pytest.raises(InputError, match="alpha \(QP regularisation\) must be a number"):
+        with pytest.raises(InputError, match=r"alpha \(QP regularisation\) must be a number"):
             plan(20, "exo", alpha=value)
-        with pytest.raises(InputError, match="tone \(activation\) must be a number"):
+        with pytest.raises(InputError, match=r"tone \(activation\) must be a number"):
             plan(20, "exo", tone=value)
-        with pytest.raises(InputError, match="deviation \(prism dioptres\) must be a number"):
+        with pytest.raises(InputError, match=r"deviation \(prism dioptres\) must be a number"):
             plan(value, "exo")
     with pytest.raises(InputError, match="share .* must be a number in"):
         plan_procedure(20, "exo", "bilateral", share="0x10")
-    with pytest.raises(InputError, match="abduction \(rad\) must be finite"):
+    with pytest.raises(InputError, match=r"abduction \(rad\) must be finite"):
         listing_rotation(float("nan"), 0.0)
     with pytest.raises(InputError, match="outside the human range"):
         variants.myopic_semi_axes(-15.0, 0.0195)  # base fine, result beyond 20 mm
-    with pytest.raises(InputError, match="insertions \(m\) must be 1 to"):
+    with pytest.raises(InputError, match=r"insertions \(m\) must be 1 to"):
         variants.carry_insertions(np.zeros((0, 3)), (0.012,) * 3, (0.013,) * 3)
-    with pytest.raises(InputError, match="insertions \(m\) must be 1 to"):
+    with pytest.raises(InputError, match=r"insertions \(m\) must be 1 to"):
         variants.carry_insertions([[1.0, 2.0]], (0.012,) * 3, (0.013,) * 3)
     with pytest.raises(InputError, match="semi_axes_m must be three numbers"):
         variants.generate_patient(semi_axes_m={"a": 0.012, "b": 0.012, "c": 0.012})

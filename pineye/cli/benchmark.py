@@ -774,17 +774,21 @@ BENCH_LIMITS = {"plans": 10_000, "batch": 100_000, "baseline": 100, "cold_repeat
 
 
 def check_options(options) -> None:
+    """Refuse a size outside BENCH_LIMITS (as written, before --quick replaces the sizes:
+    a bad value is an error whatever else is on the line), then apply --quick."""
+    from ..checks import count, number, user_path
+    from ..outputs import check_outputs
+
+    for name, hi in BENCH_LIMITS.items():
+        if getattr(options, name) is not None:
+            setattr(options, name,
+                    count(getattr(options, name), f"--{name.replace('_', '-')}", 1, hi))
     if options.quick:  # smoke-test sizes; an explicit --plans is kept
         options.plans = 3 if options.plans is None else options.plans
         options.batch, options.baseline = 10, 1
         options.skip_sensitivity = options.skip_cold = True
     elif options.plans is None:
         options.plans = 25
-    from ..checks import count, number, user_path
-    from ..outputs import check_outputs
-
-    for name, hi in BENCH_LIMITS.items():
-        setattr(options, name, count(getattr(options, name), f"--{name.replace('_', '-')}", 1, hi))
     options.seed = count(options.seed, "--seed", 0, 2**32 - 1)
     options.sensitivity_wait = number(options.sensitivity_wait, "--sensitivity-wait", 0.0,
                                       3600.0, unit="s")
