@@ -224,7 +224,9 @@ def test_hess_chart_png(exo25, unilateral25, tmp_path):
     assert centre.preop_x_deg == pytest.approx(math.degrees(math.atan(0.25)), abs=1e-4)
     # the chart's centre after surgery is the plan's primary-gaze residual on the 0.5 mm grid
     rounded = math.degrees(math.atan(unilateral25.rounded_residual.horizontal_pd / 100.0))
-    assert centre.postop_x_deg == pytest.approx(rounded, abs=1e-6)
+    # (the plan holds the aligned eye's command; the chart lets the cyclovertical share
+    # follow the eye, pineye.model.innervation: 0.01 deg apart 0.25 mm off the exact dose)
+    assert centre.postop_x_deg == pytest.approx(rounded, abs=0.02)
     assert abs(centre.postop_x_deg) < 0.6  # 0.25 mm off the exact dose x ~4 PD/mm = 1 PD
     out = plot_hess(chart, tmp_path / "h.png")
     assert out.stat().st_size > 10_000
@@ -256,7 +258,7 @@ def test_cli_ninegaze_json_and_text(capsys):
     d = json.loads(capsys.readouterr().out)
     assert [r["position"] for r in d["preop"]][:3] == ["primary", "right", "left"]
     assert d["preop"][0]["horizontal_pd"] == pytest.approx(25.0, abs=1e-4)
-    assert abs(d["postop"][0]["horizontal_pd"]) < 1.0
+    assert abs(d["postop"][0]["horizontal_pd"]) < 1.25  # 25 PD at 9.5 mm: -1.16 PD
     assert "right_minus_left_pd" in d["incomitance_postop"]
     assert cli.main(["gaze", "--deviation", "25", "--exo", "--lateral", "15"]) == 0
     text = capsys.readouterr().out

@@ -110,6 +110,39 @@ def test_compiled_plan_agrees_with_the_host_pipeline(d, kind, pathology, eye):
     assert compiled.advice == reference.advice
 
 
+@pytest.mark.parametrize("r,d,kind,eye", [(9.5, 25.0, "exo", "right"),
+                                           (5.0, 15.0, "eso", "left")])
+def test_compiled_simulate_agrees_with_the_host_pipeline(r, d, kind, eye):
+    """simulate() through the compiled program: 'before' is the unoperated comitant eye
+    under its own command (the measured deviation), 'after' the eye under the aligned
+    command (horizontal recti of gaze + offset, cyclovertical muscles of primary gaze:
+    pineye.model.innervation), both as the host pipeline computes them."""
+    pm = _eyes()[eye]
+    muscle = planning.KINDS[kind]
+    tone, _ = planning.resolve_tone()
+    sim = planning.simulate(r, d, kind, patient=pm)
+    act = planning.healthy_activations(pm, alpha=1e-3, tone=tone, solver="proxsuite")
+    path = planning.explain_deviation(pm, act.activations, muscle, kind, d, "comitant",
+                                      alpha=1e-3, tone=tone, solver="proxsuite")
+    mask = planning.MUSCLE_MASKS[muscle]
+    after = planning.simulate_recessions(pm, path.activations, mask, 1.0, [r] * 3,
+                                         path.pathology_mask)[0]
+    before = planning.simulate_recessions(pm, path.unoperated_activations, mask, 1.0,
+                                          [0.0] * 3, path.pathology_mask)[0]
+    for got, want in ((sim.before, before), (sim.after, after)):
+        for f in ("horizontal_pd", "vertical_pd", "torsion_deg"):
+            assert abs(getattr(got, f) - getattr(want, f)) <= 1e-7, (f, got, want)
+    sign = 1.0 if kind == "exo" else -1.0
+    assert sim.before.horizontal_pd == pytest.approx(sign * d, abs=1e-6)
+    # the aligned command: the unoperated eye's horizontal recti, primary gaze's others
+    cv = np.array([0.0, 0.0, 1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(path.activations * (1 - cv),
+                               path.unoperated_activations * (1 - cv), atol=0)
+    np.testing.assert_allclose(path.activations * cv, np.asarray(act.activations) * cv,
+                               atol=0)
+    assert np.max(np.abs(path.activations - path.unoperated_activations)) > 1e-4
+
+
 def test_no_solution_carries_the_status_of_the_solve():
     with pytest.raises(NoSolutionError, match="no MR force between") as err:
         planning.plan(80.0, "exo", pathology="paretic")

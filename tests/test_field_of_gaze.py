@@ -1,7 +1,9 @@
-"""Issue 13, field of gaze: force laws, pathologies of three kinds, plant checks, targets.
+"""Field of gaze: force laws, pathologies of three kinds, plant checks, the comitant
+command's cyclovertical share, the recessed path's geometry, and the published targets.
 
-Where the model misses a target of the issue the test asserts the number the model gives
-(so that a change is seen) and says so; the README's field-of-gaze section reports them.
+Where the model misses a target the nine-gaze table prints a "target missed" line under
+the table, and the test asserts that line is there and states the table's number (the
+targets section below); elsewhere a test asserts the number the model gives.
 """
 
 from __future__ import annotations
@@ -98,12 +100,12 @@ def test_plan_names_its_pathology_and_law():
 
 def test_planned_recessions_against_clinical_intervals():
     # Target: 15/20/25 PD inside [7.5, 9], [7.5, 9.5], [8, 10] mm. The model (LTI law,
-    # comitant pathology, recalibrated tone) gives 6.80 / 8.15 / 9.31 mm: 20 and 25 PD
+    # comitant pathology, calibrated tone) gives 6.75 / 8.10 / 9.25 mm: 20 and 25 PD
     # inside, 15 PD 0.7 mm short (the linear law makes the dose nearly proportional to the
     # deviation; the clinical table has a large intercept). Reported, not tuned.
     r = {pd: plan(pd, "exo").recession_mm for pd in (15, 20, 25)}
     assert 7.5 <= r[20] <= 9.5 and 8.0 <= r[25] <= 10.0
-    assert r[15] == pytest.approx(6.80, abs=0.05)
+    assert r[15] == pytest.approx(6.75, abs=0.05)
 
 
 def test_comitant_exotropia_nine_gaze_25pd():
@@ -112,14 +114,9 @@ def test_comitant_exotropia_nine_gaze_25pd():
     assert ng.pathology == "comitant"
     # pre-op comitant by construction of the innervational pathology (target met)
     for g in ("right", "left"):
-        assert abs(_h(pre, g) - _h(pre, "primary")) <= 5.0
+        assert abs(_h(pre, g) - _h(pre, "primary")) <= 1e-3
     assert abs(_h(post, "primary")) < 1.5
-    # post-op target |lateral - primary| <= 5 PD: missed (abduction +5.3, adduction
-    # +7.1 PD): with innervation "gaze + deviation" and the cubic orbital stiffness the
-    # command's excess grows with eccentricity while the recession removes a constant
-    # tension. Asserted as the model's numbers.
-    assert _h(post, "right") - _h(post, "primary") == pytest.approx(5.3, abs=0.5)
-    assert _h(post, "left") - _h(post, "primary") == pytest.approx(7.1, abs=0.5)
+    # the side-gaze targets are checked (and a miss printed) in the targets section
 
 
 def test_lr_paresis_esotropia_grows_in_abduction():
@@ -157,12 +154,14 @@ def test_comitant_pathology_choice_constant_offset_is_incomitant_before_surgery(
     activation is clipped at the shipped defaults: the orbit's cubic term) and shows > 5 PD
     less exodeviation in both lateral gazes at 25 deg: lateral incomitance by Yoon & Kim's
     criterion in every patient, which Repka & Arnoldi 1991 found in 3 of 40."""
-    gaze, const = exo25_study.tables["gaze"], exo25_study.tables["constant"]
+    gaze, const = exo25_study.tables["position/free"], exo25_study.tables["constant/free"]
     assert all(v == pytest.approx(25.0, abs=0.01) for v in gaze["preop"].values()), gaze
     assert const["preop"]["primary"] == pytest.approx(25.0, abs=1e-6)
     assert 25.0 - const["preop"]["right"] > 5.0 and 25.0 - const["preop"]["left"] > 5.0
-    # in primary gaze both give the eye the same command: the same plan corrects both
-    assert const["postop"]["primary"] == pytest.approx(gaze["postop"]["primary"], abs=1e-9)
+    # in primary gaze the constant offset and the whole command give the eye the same
+    # command: the same plan corrects both alike
+    whole = exo25_study.tables["gaze/free"]
+    assert const["postop"]["primary"] == pytest.approx(whole["postop"]["primary"], abs=1e-9)
 
 
 # ----------------------------------------------------------------------------- the mechanism
@@ -197,8 +196,9 @@ def test_comitance_study_parts_sum_and_match_the_nine_gaze_table(exo25_study):
         # only the recessed LR's torque changes
         assert abs(r.torque_change_by_muscle_nmm["MR"]) < 1e-12
         # exo +: an abducting correction is a larger exodeviation; hyper + is elevation
+        # the rows hold the pre-op command: the whole command's post-op table
         t = s.tables if r.component == "horizontal" else s.vertical_tables
-        pre, post = t["gaze"]["preop"][r.position], t["gaze"]["postop"][r.position]
+        pre, post = t["gaze/free"]["preop"][r.position], t["gaze/free"]["postop"][r.position]
         assert r.correction_deg == pytest.approx(
             math.degrees(math.atan(post / 100)) - math.degrees(math.atan(pre / 100)), abs=2e-3)
         if r.component == "horizontal":
@@ -246,10 +246,10 @@ def test_comitance_study_left_eye_mirrors(exo25_study, tmp_path):
     left_file.write_text(to_urdf(mirrored(parse_patient_xml(DEFAULT_PATIENT_FILE.read_text()))))
     left = comitance_study(25.0, "exo", patient=str(left_file))
     assert left.side == "left"
-    assert left.drift_pd("gaze")["abduction"] == pytest.approx(
-        exo25_study.drift_pd("gaze")["abduction"], abs=1e-4)
-    assert left.drift_pd("gaze")["adduction"] == pytest.approx(
-        exo25_study.drift_pd("gaze")["adduction"], abs=1e-4)
+    assert left.drift_pd("position")["abduction"] == pytest.approx(
+        exo25_study.drift_pd("position")["abduction"], abs=1e-4)
+    assert left.drift_pd("position")["adduction"] == pytest.approx(
+        exo25_study.drift_pd("position")["adduction"], abs=1e-4)
     mirror = {"primary": "primary", "right": "left", "left": "right"}
     for r in exo25_study.mechanism:
         m = _row(left, mirror.get(r.position, r.position), r.component)
@@ -278,7 +278,7 @@ def test_comitance_study_mechanism_at_the_shipped_defaults(exo25_study):
                     for m in ("LR", "MR"))
     assert add_rise > 0 and rect_rise > 0.4 * add_rise
     assert add.secant_orbit_nmm_per_rad > prim.secant_orbit_nmm_per_rad
-    d = s.drift_pd("gaze")
+    d = s.drift_pd("gaze/free")  # the former command (whole command for gaze + offset)
     assert d["abduction"] == pytest.approx(5.24, abs=0.1)
     assert d["adduction"] == pytest.approx(7.12, abs=0.1)
     # the constant-offset reading: the same plant, so its post-op drift is smaller and its
@@ -292,7 +292,8 @@ def test_comitance_study_cli(capsys):
 
     assert main(["study", "comitance", "--deviation", "15", "--eso", "--recession", "3"]) == 0
     out = capsys.readouterr().out
-    assert "post-op drift abd / add" in out and "MR recession 3" in out
+    assert "drift abd / add" in out and "MR recession 3" in out
+    assert "by source, PD (same surgery)" in out and "V up" in out
     assert main(["study", "comitance", "--deviation", "-3", "--exo"]) == 2
     assert main(["study", "comitance", "--deviation", "25", "--exo", "--lateral", "nan"]) == 2
 
@@ -309,5 +310,177 @@ def test_a_recessed_lr_behind_the_centre_of_rotation_turns_depressor_in_up_gaze(
                                                     down.torque_change_nmm)
     # the recessed LR is the source (the other muscles' torque is unchanged at R0)
     assert up.torque_change_by_muscle_nmm["LR"] == pytest.approx(up.torque_change_nmm)
-    post = s.vertical_tables["gaze"]["postop"]
+    post = s.vertical_tables["gaze/free"]["postop"]
     assert post["up"] < post["primary"] < post["down"]
+
+
+# ----------------------------------------------------------------------------- the targets
+#
+# The field-of-gaze targets, from the nine-gaze tables on the emmetropic eye with the
+# shipped defaults (the same numbers `pineye ninegaze --json` prints). A target the model
+# meets is asserted met; one it misses must be printed under the table as a "target
+# missed" line (NineGaze.target_misses) that states the number: each test checks one way
+# or the other, so either a regression or a stale miss line fails it.
+
+TARGET_CASES = {
+    "exo 15": dict(deviation_pd=15, kind="exo"),
+    "exo 25": dict(deviation_pd=25, kind="exo"),
+    "exo 35 bilateral": dict(deviation_pd=35, kind="exo", procedure="bilateral"),
+    "exo 25 recess-resect": dict(deviation_pd=25, kind="exo", procedure="recess-resect"),
+    "eso 15": dict(deviation_pd=15, kind="eso"),
+    "eso 25": dict(deviation_pd=25, kind="eso"),
+}
+
+
+@pytest.fixture(scope="module")
+def target_tables():
+    return {name: nine_gaze(**kw) for name, kw in TARGET_CASES.items()}
+
+
+def _misses(ng, words):
+    return [m for m in ng.target_misses if words in m]
+
+
+def _printed(line, value):
+    """The miss line states the value (2 decimals, signed)."""
+    return f"{value:+.2f}" in line
+
+
+@pytest.mark.parametrize("name", list(TARGET_CASES))
+def test_target_no_vertical_deviation_after_a_horizontal_surgery(target_tables, name):
+    """|V| <= 1 PD in primary gaze, <= 2 PD in the other eight, torsion <= 1 deg in primary
+    (Struck & Daley 2013; Cho & Lee 2014), on an eye with no vertical deviation before."""
+    ng = target_tables[name]
+    assert max(abs(r.vertical_pd) for r in ng.preop) <= 0.01  # none before surgery
+    post = {r.position: r for r in ng.postop}
+    # primary gaze: met by the command's construction (pineye.model.innervation)
+    assert abs(post["primary"].vertical_pd) <= 1.0
+    assert abs(post["primary"].torsion_deg) <= 1.0
+    assert not _misses(ng, "torsion")
+    worst = max((r for r in ng.postop if r.position != "primary"),
+                key=lambda r: abs(r.vertical_pd))
+    lines = _misses(ng, "target missed: vertical")
+    if abs(worst.vertical_pd) <= 2.0:
+        assert not lines
+    else:  # missed: printed, with the worst gaze and its number
+        assert len(lines) == 1 and _printed(lines[0], worst.vertical_pd), ng.target_misses
+        assert f"in {worst.position} gaze" in lines[0] and "MRI" in lines[0]
+
+
+@pytest.mark.parametrize("name", ["exo 15", "exo 25", "eso 15", "eso 25", "exo 35 bilateral"])
+def test_target_a_v_difference_changed_by_at_most_5pd(target_tables, name):
+    ng = target_tables[name]
+    pre, post = ({r.position: r.horizontal_pd for r in t} for t in (ng.preop, ng.postop))
+    change = (post["up"] - post["down"]) - (pre["up"] - pre["down"])
+    lines = _misses(ng, "up minus down")
+    if abs(change) <= 5.0:
+        assert not lines
+    else:
+        assert len(lines) == 1 and _printed(lines[0], change)
+
+
+@pytest.mark.parametrize("name", ["exo 15", "exo 25", "eso 25", "exo 35 bilateral"])
+def test_target_side_gaze_after_surgery(target_tables, name):
+    """Lateral minus primary within +-5 PD (Yoon & Kim 2014; Ismail et al. 2021); in
+    abduction of an eye whose LR was recessed within [-5, +2] PD."""
+    ng = target_tables[name]
+    post = {r.position: r.horizontal_pd for r in ng.postop}
+    recessed_lr = {op["eye"] for op in ng.operations
+                   if op["muscle"] == "LR" and op["action"] == "recession"}
+    for gaze, role in (("right", "patient"), ("left", "fellow")):  # right eyes charted
+        drift = post[gaze] - post["primary"]
+        lo, hi = (-5.0, 2.0) if role in recessed_lr else (-5.0, 5.0)
+        lines = _misses(ng, f"target missed: {gaze} gaze minus primary")
+        if lo <= drift <= hi:
+            assert not lines
+        else:
+            assert len(lines) == 1 and _printed(lines[0], drift), ng.target_misses
+            assert ("abduction" in lines[0]) == (role in recessed_lr)
+
+
+@pytest.fixture(scope="module")
+def paresis_tables():
+    return {deg: nine_gaze(20, "eso", pathology="paretic", procedure="none", lateral_deg=deg)
+            for deg in (15.0, 25.0)}
+
+
+def test_target_lr_paresis_shape(paresis_tables):
+    """A sixth nerve palsy (Wong, Tweed & Sharpe 2002): the eso grows toward the paretic
+    LR's field at 15 and 25 deg, by >= 10 PD at 25 deg and by at least the fall toward
+    adduction; adduction not exo; no vertical deviation (|V| <= 1 PD). Missed parts are
+    printed under the table."""
+    for deg, ng in paresis_tables.items():
+        pre = {r.position: r for r in ng.preop}
+        assert pre["primary"].horizontal_pd == pytest.approx(-20.0, abs=1e-3)
+        grow = pre["primary"].horizontal_pd - pre["right"].horizontal_pd
+        assert grow > 0.0  # the eso grows toward abduction (met at both)
+        assert pre["left"].horizontal_pd <= 0.0  # adduction not exo (met)
+        fall = pre["left"].horizontal_pd - pre["primary"].horizontal_pd
+        lines = _misses(ng, "the paresis's eso grows")
+        if deg != 25.0:
+            assert not lines
+        elif grow >= 10.0 and grow >= fall:
+            assert not lines
+        else:
+            assert len(lines) == 1 and _printed(lines[0], grow) and _printed(lines[0], fall)
+        assert not _misses(ng, "exo in adduction")
+        v = pre["primary"].vertical_pd
+        lines = _misses(ng, "paresis's vertical")
+        if abs(v) <= 1.0:
+            assert not lines
+        else:  # the strength pathology keeps the gaze's whole command (printed, not met)
+            assert len(lines) == 1 and _printed(lines[0], v)
+
+
+def test_target_misses_are_printed_under_the_table(target_tables):
+    from pineye.cli.clinical import format_nine_gaze
+
+    ng = target_tables["exo 25"]
+    text = format_nine_gaze(ng)
+    table_end = text.index("pre-operative (horizontal PD")
+    for m in ng.target_misses:
+        assert f"  {m}" in text[:table_end]
+    assert '"target_misses"' in ng.to_json()
+
+
+# ----------------------------------------------------------------------------- the sources
+
+
+def test_a_held_path_keeps_its_line_of_action_and_loses_the_recession_arc(lti):
+    """A path held where the unoperated insertion held it (the study's variant,
+    pineye.model.insertions.held_at): after a 6 mm LR recession its leaving point and line
+    of action are the unoperated ones at every gaze, and it is 6 mm shorter (the arc on the
+    12 mm sphere); the model's free straight path instead swings to the new insertion."""
+    from pineye.model.insertions import held_at
+    from pineye.surgery.kernels import jit_recessed
+    from pineye.surgery.planning import MUSCLE_MASKS
+
+    p = lti.patient
+    assert np.max(np.abs(np.asarray(held_at(p, p).held_arc))) < 1e-15
+    free = jit_recessed(p, MUSCLE_MASKS["LR"], 6e-3)
+    held = held_at(free, p)
+    assert float(held.held_arc[0]) == pytest.approx(6e-3, rel=1e-9)
+    for h, v in ((0.0, 0.0), (25.0, 0.0), (0.0, 25.0)):
+        R = jnp.asarray(listing_rotation(math.radians(h), math.radians(v), 1.0))
+        s0, s1, s2 = (muscle_state(R, jnp.full(6, 0.2), q) for q in (p, held, free))
+        np.testing.assert_allclose(np.asarray(s1.moment_arm), np.asarray(s0.moment_arm),
+                                   atol=1e-15)
+        assert float(s0.path_length[0] - s1.path_length[0]) == pytest.approx(6e-3, rel=1e-6)
+        assert not np.allclose(np.asarray(s2.moment_arm[0]), np.asarray(s0.moment_arm[0]))
+
+
+def test_comitance_study_splits_the_post_op_field_by_source(exo25_study):
+    """The former model's post-op figures = construction (the whole command of gaze +
+    offset against the cyclovertical share of the eye's own position) + path (the free
+    straight segment to the recessed insertion against the path held where it was) + what
+    is left with both removed; the vertical deviation in primary gaze is the construction's,
+    in up and down gaze mostly the path's."""
+    src = exo25_study.sources()
+    for k, v in src.items():
+        assert v["former"] == pytest.approx(v["construction"] + v["path"] + v["left"],
+                                            abs=1e-9), k
+    prim, up, down = src["V primary"], src["V up"], src["V down"]
+    assert abs(prim["former"]) > 2.0 and abs(prim["construction"]) > 0.8 * abs(prim["former"])
+    assert abs(prim["former"] - prim["construction"]) <= 1.0  # the default's primary gaze
+    for v in (up, down):
+        assert abs(v["path"]) > abs(v["construction"]) and abs(v["path"]) > 2.0

@@ -119,8 +119,10 @@ def test_comitant_field_is_recovered(kind, offset, voff, eye, left_pm):
     f = fit.fit_measurements(exact, kind, pathology="comitant", patient=pm)
     assert f.n_parameters == 2 and not f.fixed_parameters
     assert f.n_values == (27 if eye == "left" else 18)
-    assert f.parameters["horizontal_offset_deg"] == pytest.approx(offset, abs=1e-5)
-    assert f.parameters["vertical_offset_deg"] == pytest.approx(voff, abs=1e-5)
+    # the table's eye takes the cyclovertical share of its own position, the fit's the
+    # command's: the same to the QP's residual (pineye.model.innervation)
+    assert f.parameters["horizontal_offset_deg"] == pytest.approx(offset, abs=5e-5)
+    assert f.parameters["vertical_offset_deg"] == pytest.approx(voff, abs=5e-5)
     assert f.rms_residual < 1e-4
     noisy = _model_table(pm, offset_deg=offset, vertical_offset_deg=voff, noise_pd=1.0, seed=3)
     g = fit.fit_measurements(noisy, kind, pathology="comitant", patient=pm)

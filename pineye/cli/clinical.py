@@ -137,6 +137,8 @@ def format_nine_gaze(ng) -> str:
             line += f" | {cells(b)}"
         lines.append(line)
 
+    lines += [f"  {m}" for m in getattr(ng, "target_misses", [])]
+
     def grid(rows, title):
         by = {r.position: r for r in rows}
         out = [f"  {title} (horizontal PD as the patient sees the chart, "
@@ -182,6 +184,7 @@ def format_hess(chart, written) -> str:
                 else f"({p.postop_x_deg:+6.1f}, {p.postop_y_deg:+6.1f})")
         lines.append(f"  {p.name:<18}({p.target_x_deg:+4.0f}, {p.target_y_deg:+4.0f}) | "
                      f"({p.preop_x_deg:+6.1f}, {p.preop_y_deg:+6.1f}) | {post}")
+    lines += [f"  {n}" for n in chart.notes if n.startswith("target missed")]
     lines += ["", *(f"  wrote {w}" for w in written)]
     return "\n".join(lines)
 

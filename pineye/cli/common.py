@@ -34,7 +34,8 @@ def describe_pathology(p) -> str:
         vertical = getattr(p, "innervation_vertical_offset_deg", 0.0)
         return (f"comitant (innervational): the eye receives the command for gaze "
                 f"{p.innervation_offset_deg:+.2f} deg of abduction"
-                + (f", {vertical:+.2f} deg of elevation" if vertical else ""))
+                + (f", {vertical:+.2f} deg of elevation" if vertical else "")
+                + " (horizontal recti; cyclovertical muscles: the command of its own position)")
     what = "overacting" if p.pathology == "overacting" else "paretic"
     return f"{what}: {p.pathology_muscle} maximal force x{p.force_ratio:.3f} explains the deviation"
 

@@ -145,8 +145,36 @@ def hess_chart_for(case: Case, operations=(), *, procedure: str = "none",
         notes=["coordinates: Fick angles (deg), x + = patient's right, y + = up",
                "fellow eye fixes; innervation = the patient eye's healthy twin's (Hering)"],
     )
+    chart.notes.extend(hess_target_misses(chart))
     require_finite(chart.to_dict(), "Hess chart")
     return chart
+
+
+#: a horizontal surgery leaves the chart's vertical extent within this of the pre-op one (deg)
+VERTICAL_EXTENT_DEG = 2.0
+
+
+def vertical_extent_deg(chart: HessChart, stage: str) -> tuple[float, float]:
+    """(highest, lowest) charted elevation (deg) of the outer ring at ``stage``."""
+    ys = [getattr(p, f"{stage}_y_deg") for p in chart.points if p.ring == "outer"]
+    return max(ys), min(ys)
+
+
+def hess_target_misses(chart: HessChart) -> list[str]:
+    """A line for each published target the chart misses: after a horizontal surgery the
+    outer ring's highest and lowest charted points move by at most ``VERTICAL_EXTENT_DEG``
+    (no vertical effect of a horizontal surgery: Struck & Daley 2013; Cho & Lee 2014)."""
+    if not chart.has_postop() or any(op["muscle"] not in ("LR", "MR")
+                                     for op in chart.operations):
+        return []
+    (up0, down0), (up1, down1) = (vertical_extent_deg(chart, s) for s in STAGES)
+    if max(abs(up1 - up0), abs(down1 - down0)) <= VERTICAL_EXTENT_DEG:
+        return []
+    return [f"target missed: the vertical extent moves from {up0:+.1f} / {down0:+.1f} to "
+            f"{up1:+.1f} / {down1:+.1f} deg after a horizontal surgery (target within "
+            f"{VERTICAL_EXTENT_DEG:g} deg; Struck & Daley 2013, Cho & Lee 2014); what would "
+            "decide it: the path of a recessed rectus in up and down gaze by MRI; "
+            "`pineye study comitance` splits it by source"]
 
 
 def hess_chart(deviation_pd: float, kind: str = "exo", *, procedure: str = "unilateral",

@@ -52,6 +52,9 @@ class NineGaze:
     # a dict; ``uncertainty=True``), None otherwise
     postop_band: dict | None = None
     paths: str = ""  # the muscle paths (pineye.model.paths)
+    # the published field-of-gaze targets this table misses, one line each, with the
+    # evidence that would decide it (field_target_misses); printed under the table
+    target_misses: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -89,8 +92,9 @@ def nine_gaze_for(case: Case, operations=(), *, procedure: str = "none",
                      "deviation between the visual axes (horizontal and torsional angles add)")
     eye = case.patient_eye
     if eye.pathology == "comitant":
-        detail = (f"comitant (innervational): each eye receives the command for its gaze "
-                  f"{eye.offset_deg:+.2f} deg of abduction")
+        detail = (f"comitant (innervational): each eye's horizontal recti receive the "
+                  f"command for its gaze {eye.offset_deg:+.2f} deg of abduction, its "
+                  "cyclovertical muscles the command for its own position")
     else:
         detail = (f"{eye.pathology}: {eye.pathology_muscle or eye.muscle} maximal force "
                   f"x{eye.force_ratio:.3f}")
@@ -116,8 +120,115 @@ def nine_gaze_for(case: Case, operations=(), *, procedure: str = "none",
         max_innervation_residual_nm=residual,
         notes=notes,
     )
+    result = dataclasses.replace(result, target_misses=field_target_misses(result))
     require_finite(result.to_dict(), "nine-gaze table", SolverError)
     return result
+
+
+# ----------------------------------------------------------------------------- targets
+#
+# The published targets of the field of gaze a table is checked against (PD; lateral minus
+# primary = the deviation in side gaze minus that in primary gaze, + = more exo):
+VERTICAL_PRIMARY_PD = 1.0  # after a horizontal surgery on an eye with no vertical deviation
+VERTICAL_ELSEWHERE_PD = 2.0
+TORSION_PRIMARY_DEG = 1.0
+NO_VERTICAL_PREOP_PD = 0.5  # the pre-op table has no vertical deviation
+AV_CHANGE_PD = 5.0  # the horizontal (up - down) difference changed by a horizontal surgery
+SIDE_GAZE_PD = 5.0  # lateral minus primary after surgery
+RECESSED_LR_ABDUCTION_PD = (-5.0, 2.0)  # in abduction of an eye whose LR was recessed
+PARESIS_GROWTH_PD = 10.0  # an LR paresis: the eso grows toward abduction at 25 deg
+PARESIS_LATERAL_DEG = 25.0
+VERTICAL_EVIDENCE = ("Struck & Daley 2013, Cho & Lee 2014: no vertical deviation after "
+                     "horizontal surgery")
+VERTICAL_DECIDES = ("what would decide it: the path of a recessed rectus in up and down gaze "
+                    "by MRI (where it leaves the globe, its pulley's vertical shift); "
+                    "`pineye study comitance` splits it by source")
+SIDE_EVIDENCE = "Yoon & Kim 2014, Ismail et al. 2021: no lateral incomitance induced"
+SIDE_DECIDES = ("what would decide it: the orbital tissues' stiffness over +-40 deg with the "
+                "muscles innervated (the model's cubic orbital term stiffens an eccentric "
+                "eye); `pineye study comitance`")
+PARESIS_EVIDENCE = "Wong, Tweed & Sharpe 2002: the eso grows in the paretic LR's field"
+PARESIS_DECIDES = ("what would decide it: the LR's tension across the field (Collins' 8-12 g "
+                   "out of field against ~40 g in field; the model's tonic co-contraction "
+                   "compresses that modulation)")
+
+
+def field_target_misses(ng: NineGaze) -> list[str]:
+    """The published field-of-gaze targets the table ``ng`` misses, one line each, naming
+    the target, its source and the evidence that would decide it; empty when every
+    applicable target is met. Applicable: after a horizontal surgery on an eye with no
+    vertical deviation, the vertical (|V| <= 1 PD primary, <= 2 PD elsewhere; torsion <= 1
+    deg primary) and A/V (<= 5 PD change) targets; after surgery of a comitant deviation the
+    side-gaze target (lateral minus primary within +-5 PD, within [-5, +2] PD in abduction
+    of an eye whose LR was recessed); before surgery, an LR paresis's shape at 25 deg (the eso grows toward
+    the paretic eye's abduction by >= 10 PD and by at least as much as it falls toward
+    adduction; adduction not exo; |V| <= 1 PD in primary)."""
+    pre = {r.position: r for r in ng.preop}
+    abd, add = ("right", "left") if ng.side == "right" else ("left", "right")
+    out = []
+    if ng.postop:
+        post = {r.position: r for r in ng.postop}
+        if max(abs(r.vertical_pd) for r in ng.preop) <= NO_VERTICAL_PREOP_PD:
+            worst = max(ng.postop, key=lambda r: abs(r.vertical_pd)
+                        / (VERTICAL_PRIMARY_PD if r.position == "primary"
+                           else VERTICAL_ELSEWHERE_PD))
+            limit = VERTICAL_PRIMARY_PD if worst.position == "primary" else VERTICAL_ELSEWHERE_PD
+            if abs(worst.vertical_pd) > limit:
+                out.append(f"target missed: vertical {worst.vertical_pd:+.2f} PD in "
+                           f"{worst.position} gaze after a horizontal surgery (target |V| <= "
+                           f"{VERTICAL_PRIMARY_PD:g} PD primary, <= {VERTICAL_ELSEWHERE_PD:g} "
+                           f"elsewhere; {VERTICAL_EVIDENCE}); {VERTICAL_DECIDES}")
+            t = post["primary"].torsion_deg
+            if abs(t) > TORSION_PRIMARY_DEG:
+                out.append(f"target missed: torsion {t:+.2f} deg in primary gaze after a "
+                           f"horizontal surgery (target <= {TORSION_PRIMARY_DEG:g} deg; "
+                           f"{VERTICAL_EVIDENCE}); {VERTICAL_DECIDES}")
+            av = ((post["up"].horizontal_pd - post["down"].horizontal_pd)
+                  - (pre["up"].horizontal_pd - pre["down"].horizontal_pd))
+            if abs(av) > AV_CHANGE_PD:
+                out.append(f"target missed: the up minus down difference changed by {av:+.2f}"
+                           f" PD (target <= {AV_CHANGE_PD:g}; Lee et al. 2017: sub-A and sub-V"
+                           f" patterns fall to ~1 PD); {VERTICAL_DECIDES}")
+        recessed_lr = {op.get("eye") for op in ng.operations
+                       if op.get("muscle") == "LR" and op.get("action") == "recession"}
+        # the side-gaze data are of comitant strabismus (a palsy stays incomitant)
+        side_gazes = ((abd, "patient"), (add, "fellow")) if ng.pathology == "comitant" else ()
+        for gaze, eye_role in side_gazes:
+            drift = post[gaze].horizontal_pd - post["primary"].horizontal_pd
+            if eye_role in recessed_lr:
+                lo, hi = RECESSED_LR_ABDUCTION_PD
+                if not lo <= drift <= hi:
+                    who = "the charted" if eye_role == "patient" else "the fellow"
+                    out.append(f"target missed: {gaze} gaze minus primary {drift:+.2f} PD, in "
+                               f"abduction of {who} eye whose LR was recessed (target "
+                               f"[{lo:g}, {hi:+g}] PD: at least the primary correction; "
+                               f"{SIDE_EVIDENCE}); {SIDE_DECIDES}")
+                    continue
+            if abs(drift) > SIDE_GAZE_PD:
+                out.append(f"target missed: {gaze} gaze minus primary {drift:+.2f} PD after "
+                           f"surgery (target within +-{SIDE_GAZE_PD:g} PD; {SIDE_EVIDENCE}); "
+                           f"{SIDE_DECIDES}")
+    if ng.pathology == "paretic" and ng.kind == "eso":
+        grow = pre["primary"].horizontal_pd - pre[abd].horizontal_pd
+        fall = pre[add].horizontal_pd - pre["primary"].horizontal_pd
+        at_25 = abs(ng.lateral_deg - PARESIS_LATERAL_DEG) < 1e-9  # the growth's datum
+        if at_25 and (grow < PARESIS_GROWTH_PD or grow < fall):
+            out.append(f"target missed: the paresis's eso grows {grow:+.2f} PD toward "
+                       f"abduction and falls {fall:+.2f} PD toward adduction at "
+                       f"{PARESIS_LATERAL_DEG:g} deg (target: grows >= {PARESIS_GROWTH_PD:g} "
+                       f"PD and by at least the fall; {PARESIS_EVIDENCE}); {PARESIS_DECIDES}")
+        if pre[add].horizontal_pd > 0.0:
+            out.append(f"target missed: the paresis is exo in adduction "
+                       f"({pre[add].horizontal_pd:+.2f} PD; {PARESIS_EVIDENCE})")
+        if abs(pre["primary"].vertical_pd) > VERTICAL_PRIMARY_PD:
+            out.append(f"target missed: the paresis's vertical deviation "
+                       f"{pre['primary'].vertical_pd:+.2f} PD in primary gaze (target <= "
+                       f"{VERTICAL_PRIMARY_PD:g}; Wong, Tweed & Sharpe 2002: 0.3 +- 0.8 PD): "
+                       "a strength pathology keeps the whole command of the gaze, the "
+                       "cyclovertical share of primary gaze on an adducted eye; the comitant "
+                       "command's own-position share removes it there (`pineye study "
+                       "comitance`)")
+    return out
 
 
 def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unilateral",

@@ -16,8 +16,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .globe import (angles_for_arcs, plane_section, point_on_section, recess_along_sclera,
-                    surface_ratio)
+from .globe import (angles_for_arcs, arc_length, plane_section, point_on_section,
+                    recess_along_sclera, surface_ratio)
 
 
 def shell(patient, i):
@@ -37,10 +37,33 @@ def recessed(patient, muscle_mask, recession_m):
 
 
 def with_insertion(patient, muscle_mask, point):
-    """The patient with the masked muscle inserting at ``point`` (m, on the sclera)."""
+    """The patient with the masked muscle inserting at ``point`` (m, on the sclera); its
+    path follows the insertion (``Patient.path_anchor`` moves with it: a free straight
+    segment to the new insertion). :func:`held_at` keeps a path where it was held."""
     i = jnp.argmax(muscle_mask)
-    insertion = patient.insertion + muscle_mask[:, None] * (point - patient.insertion[i])[None, :]
-    return patient.replace(insertion=insertion)
+    move = muscle_mask[:, None] * (point - patient.insertion[i])[None, :]
+    return patient.replace(insertion=patient.insertion + move,
+                           path_anchor=patient.path_anchor + move)
+
+
+def held_at(patient, unoperated):
+    """The (operated) patient with every straight path held where the ``unoperated``
+    patient's was (its anchors): a recession then shortens the path by its arc along the
+    sclera and leaves the line of action (:mod:`pineye.model.paths`). The arc from each
+    anchor to its insertion is taken in the plane of the globe's centre, the anchor and the
+    primary-gaze pulley (the plane a recession moves the insertion in): + toward the pulley
+    (a recession), - away (an advancement), 0 for an unoperated muscle. Wrapped paths
+    (``Patient.paths == "wrapped"``) follow their insertion whatever the anchor; only their
+    pulleys' coupling (:mod:`pineye.model.pulley`) is then held."""
+    anchor = unoperated.path_anchor
+
+    def arc(a, pulley, insertion):
+        u, v = plane_section(a, pulley, patient.globe_centre)
+        q = insertion - patient.globe_centre
+        return arc_length(patient.semi_axes, u, v, jnp.arctan2(jnp.dot(q, v), jnp.dot(q, u)))
+
+    return patient.replace(path_anchor=anchor, held_arc=jax.vmap(arc)(
+        anchor, patient.pulley, patient.insertion))
 
 
 def recession_path(patient, muscle_mask, recessions_m):

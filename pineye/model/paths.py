@@ -2,8 +2,13 @@ r"""Muscle paths, a choice: straight (the seed paper's) or wrapped on the globe.
 
 Each muscle runs origin O -> pulley P (a straight segment, behind the globe) -> insertion:
 
-* ``"straight"``: P -> I straight, the tension acting at the insertion I along
-  :math:`(P - I)/|P - I|`, even where that segment would cut the globe;
+* ``"straight"``: P -> A straight, the tension acting at the path's anchor A along
+  :math:`(P - A)/|P - A|`, even where that segment would cut the globe. The anchor is the
+  insertion I (``Patient.path_anchor``; a recession moves both: a free straight segment to
+  the recessed insertion), unless the path is held where the unoperated insertion held it
+  (:func:`pineye.model.insertions.held_at`, a study's variant): the segment then keeps its
+  line of action and the path is shorter by the arc from A to I along the sclera
+  (``Patient.held_arc``, 0 otherwise), as a path lying on the globe would be;
 * ``"wrapped"``: P -> tangent point T -> arc on the sclera -> I wherever the straight segment
   would cut the globe (:func:`pineye.model.wrapping.section_path`: the ellipsoid of the
   globe about its geometric centre ``Patient.globe_centre``, in the plane of centre, pulley
@@ -64,13 +69,17 @@ class Segments(NamedTuple):
 def pulley_segments(R, pulley, patient) -> Segments:
     """The pulley -> insertion segments at globe rotation R (globe -> head) for the head-frame
     pulley positions (6, 3), by the patient's path choice."""
+    if patient.paths != "wrapped":
+        anchor = patient.path_anchor @ R.T
+        to_pulley = pulley - anchor
+        straight = jnp.linalg.norm(to_pulley, axis=1)
+        direction = to_pulley / straight[:, None]
+        return Segments(straight - patient.held_arc, anchor, direction,
+                        jnp.cross(anchor, direction), jnp.zeros_like(straight))
     insertion = patient.insertion @ R.T
     to_pulley = pulley - insertion
     straight = jnp.linalg.norm(to_pulley, axis=1)
     direction = to_pulley / straight[:, None]
-    if patient.paths != "wrapped":
-        return Segments(straight, insertion, direction, jnp.cross(insertion, direction),
-                        jnp.zeros_like(straight))
     # wrapped, in the globe frame (where the ellipsoid's axes are x, y, z), rotated back
     w = jax.vmap(section_path, in_axes=(0, 0, None, None))(
         pulley @ R, patient.insertion, patient.globe_centre, patient.semi_axes)

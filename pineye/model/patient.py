@@ -86,6 +86,12 @@ class Patient:
     origin: jax.Array  # (6, 3) m
     pulley: jax.Array  # (6, 3) m
     insertion: jax.Array  # (6, 3) m
+    # where each straight path leaves the globe (globe frame, m): the insertion, unless
+    # a study holds a recessed path where it was (pineye.model.insertions.held_at)
+    path_anchor: jax.Array  # (6, 3) m
+    # (6,) m: the arc along the sclera from the anchor to the insertion a held path loses
+    # (0 unless held_at holds a recessed path)
+    held_arc: jax.Array
     f_max: jax.Array  # (6,) N
     optimal_fibre_length: jax.Array  # (6,) m
     tendon_slack_length: jax.Array  # (6,) m
@@ -418,6 +424,8 @@ def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthC
         origin=origin,
         pulley=pulley,
         insertion=insertion,
+        path_anchor=insertion,
+        held_arc=jnp.zeros(6),
         f_max=jnp.asarray([m.f_max_n for m in spec.muscles]),
         optimal_fibre_length=l_opt,
         tendon_slack_length=slack,

@@ -30,8 +30,10 @@ def pulley_axes(patient):
 
 
 def insertion_ap_shift(R, patient):
-    """Antero-posterior displacement (m) of each insertion from primary gaze, shape (6,)."""
-    return (patient.insertion @ R.T)[:, 0] - patient.insertion[:, 0]
+    """Antero-posterior displacement (m) of each insertion from primary gaze, shape (6,):
+    of the unoperated insertion, where the path is held (``Patient.path_anchor``; a
+    recession does not move the pulley's coupling, :mod:`pineye.model.paths`)."""
+    return (patient.path_anchor @ R.T)[:, 0] - patient.path_anchor[:, 0]
 
 
 def pulley_slide(R, patient):

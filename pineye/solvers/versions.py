@@ -58,6 +58,8 @@ import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
 from ..model.patient import Patient
+from ..model.innervation import (DEFAULT_COMMAND_RULE, POSITION_MAX_ITERATIONS,
+                                POSITION_TOLERANCE_DEG, composed_command)
 from ..model.rotations import exp_so3, fick_from_rotation
 from ..units import pd_from_rad
 from .activation import activations_holding_gaze
@@ -296,6 +298,33 @@ class EyeInVersion:
     # Comitant vertical offset: degrees of elevation added to the command's gaze (hyper +;
     # fitted from a measured field by pineye.surgery.fit), with offset_kind "gaze".
     vertical_offset_deg: float = 0.0
+    # The cyclovertical muscles' share (pineye.model.innervation): "position" (the default:
+    # the twin's command for the eye's own orbital position at the target's elevation) or
+    # "gaze" (the command of the gaze + offset for all six muscles).
+    command_rule: str = DEFAULT_COMMAND_RULE
+
+
+def eye_in_version(e: EyeInVersion, h, v, cache: InnervationCache):
+    """(eye Fick angles (n, 3) rad clinical signs, targets (n, 3, 3), largest QP residual
+    N·m) of eye ``e`` at head-referenced gazes (deg): its command by
+    :func:`eye_command`, with, under the "position" rule, the cyclovertical share iterated
+    to the eye's own orbital position (:mod:`pineye.model.innervation`)."""
+    start, acts, targets, residual = eye_command(e, h, v, cache)
+    eye, _ = eye_gaze_angles(start, acts, e.eye, what=f"{e.role} eye")
+    if (e.command_rule == "gaze" or e.offset_kind == "constant"
+            or not (e.offset_deg or e.vertical_offset_deg)):  # only a comitant eye's offset
+        return eye, targets, residual
+    elevation = np.asarray(v, dtype=float) + e.vertical_offset_deg
+    for _ in range(POSITION_MAX_ITERATIONS):
+        own = cache.get(e.healthy, np.degrees(eye[:, 0]), elevation)
+        residual = max(residual, float(np.max(np.abs(own.residual_torque_nm))))
+        moved, _ = eye_gaze_angles(own.targets, composed_command(acts, own.activations), e.eye,
+                                   what=f"{e.role} eye")
+        step = float(np.max(np.abs(np.degrees(moved - eye))))
+        eye = moved
+        if step <= POSITION_TOLERANCE_DEG:
+            break
+    return eye, targets, residual
 
 
 @dataclass(frozen=True)
@@ -375,9 +404,8 @@ def version_angles(positions, eyes, cache: InnervationCache) -> VersionAngles:
     residual = 0.0
     relative = np.zeros((len(positions), 3))
     for e in eyes:
-        start, acts, targets, res = eye_command(e, h, v, cache)
+        eye, targets, res = eye_in_version(e, h, v, cache)
         residual = max(residual, res)
-        eye, _ = eye_gaze_angles(start, acts, e.eye, what=f"{e.role} eye")
         s = float(e.healthy.side)
         target = np.stack([np.array([s, 1.0, s]) * np.asarray(_fick(jnp.asarray(R)))
                            for R in targets])

@@ -1,14 +1,30 @@
 r"""Comitance across the field: which comitant (innervational) pathology, and why a surgery's
 effect changes with gaze (issue 13).
 
-**Two readings of a comitant deviation.** Both give the patient's eye normal muscles and
-abnormal innervation, and both put it at the measured deviation in primary gaze:
+**Three readings of a comitant deviation.** All give the patient's eye normal muscles and
+abnormal innervation, and all put it at the measured deviation in primary gaze:
 
-* ``gaze`` (the default, :mod:`pineye.surgery.pathology`): the eye receives the healthy
-  twin's command for its gaze + delta. Comitant before surgery by construction.
+* ``position`` (the default, :mod:`pineye.model.innervation`): the horizontal recti receive
+  the healthy twin's command for the gaze + delta, the cyclovertical muscles the command
+  for the eye's own orbital position (a fixed point). Comitant before surgery by
+  construction; after surgery the cyclovertical share follows the eye.
+* ``gaze`` (the former default): the eye receives the twin's whole command for its gaze +
+  delta, the cyclovertical muscles' share of an abducted gaze included, before and after
+  surgery.
 * ``constant``: the eye receives the command for its gaze plus
   :math:`\Delta a = a(\delta) - a(0)`, the primary-gaze difference, clipped to [0, 1] (a tonic
   vergence-like offset added to every version command).
+
+**Two paths of the recessed muscle.** ``free`` (the model's straight path): a straight
+segment from the pulley to the recessed insertion, which behind the centre of rotation
+gains a vertical moment arm in up and down gaze. ``held``
+(:func:`pineye.model.insertions.held_at`): the path keeps the unoperated line of action and
+is shorter by the recession's arc, as a path held on the globe by its pulley would be.
+
+**By source** (:meth:`ComitanceStudy.sources`): at the same surgery, the former model's
+post-operative figures (whole command, free path) = the construction's share (whole
+command minus own-position share) + the path's share (free minus held) + what is left with
+both removed.
 
 The evidence that decides: basic exotropia is comitant before surgery (only 3 of 40 had a
 true lateral incomitance > 5 PD: Repka & Arnoldi 1991, J Pediatr Ophthalmol Strabismus
@@ -55,6 +71,7 @@ import numpy as np
 from ..checks import require_finite
 from ..errors import SolverError
 from ..model.patient import MUSCLES, PULLEYS
+from ..model.insertions import held_at
 from ..model.plant import muscle_torques, orbital_torque
 from ..model.rotations import exp_so3
 from ..solvers.equilibrium import equilibrium_deviation, require_stable
@@ -65,9 +82,17 @@ from ..surgery.pathology import PATHOLOGIES
 from ..surgery.procedures import PROCEDURES, plan_procedure
 from . import add_model_arguments
 
-OFFSET_KINDS = ("gaze", "constant")
-OFFSET_TITLES = {"gaze": "command for gaze + offset (default)",
+OFFSET_KINDS = ("gaze", "constant")  # how the offset enters (EyeInVersion.offset_kind)
+#: the readings of a comitant command compared: (name, offset kind, command rule)
+READINGS = (("position", "gaze", "position"), ("gaze", "gaze", "gaze"),
+            ("constant", "constant", "gaze"))
+READING_NAMES = tuple(r[0] for r in READINGS)
+OFFSET_TITLES = {"position": "recti gaze+offset, cyclovert. own (default)",
+                 "gaze": "whole command for gaze + offset",
                  "constant": "constant innervation offset"}
+#: the recessed muscle's path: a free straight segment to the recessed insertion (the
+#: default) or held where the unoperated insertion held it (pineye.model.insertions.held_at)
+GEOMETRIES = ("free", "held")
 NM_TO_NMM = 1e3
 MIN_SECANT_STEP_RAD = 1e-5  # below this correction the secant stiffness is not reported
 
@@ -132,33 +157,65 @@ class ComitanceStudy:
     # offset kind -> {"preop": {position: V PD}, "postop": ...} in primary, up and down gaze
     # (+ = the charted, patient eye hyper)
     vertical_tables: dict
+    # reading/geometry -> {"preop": deg, "postop": deg}: torsion in primary gaze
+    torsion_primary: dict
     offset_kind: str  # the reading the mechanism rows are for
+    geometry: str  # the recessed path the mechanism rows are for (held | free)
     mechanism: tuple  # GazeMechanism (the patient's eye): horizontal in primary and lateral
     # gaze, vertical in primary, up and down gaze
     notes: list
 
-    def drift_pd(self, offset_kind: str) -> dict:
-        """Post-operative abduction and adduction minus primary (PD) for one reading."""
-        post = self.tables[offset_kind]["postop"]
+    def drift_pd(self, key: str) -> dict:
+        """Post-operative abduction and adduction minus primary (PD) for one reading/path
+        (``"position/free"`` is the default model; a bare reading name means its free path)."""
+        post = self.tables[key if "/" in key else f"{key}/free"]["postop"]
         abd, add = ("right", "left") if self.side == "right" else ("left", "right")
         return {"abduction": post[abd] - post["primary"],
                 "adduction": post[add] - post["primary"]}
 
+    def sources(self) -> dict:
+        """The post-op figures split by source (PD), at the same surgery: ``construction`` =
+        the former command (whole command for gaze + offset) minus the default (the
+        cyclovertical share of the eye's own position), both on the model's free path;
+        ``path`` = the default minus the same with the recessed path held where the
+        unoperated insertion held it (what the free path's geometry adds); ``left`` = what
+        remains with both removed (the held path's figure). construction + path + left =
+        the former model's figure. Keys: vertical primary / up / down, drift abduction /
+        adduction, horizontal primary."""
+        def figures(key):
+            v, d = self.vertical_tables[key]["postop"], self.drift_pd(key)
+            return {"V primary": v["primary"], "V up": v["up"], "V down": v["down"],
+                    "drift abd": d["abduction"], "drift add": d["adduction"],
+                    "H primary": self.tables[key]["postop"]["primary"]}
+        old, new, held = (figures(k) for k in ("gaze/free", "position/free", "position/held"))
+        return {k: {"former": old[k], "construction": old[k] - new[k],
+                    "path": new[k] - held[k], "left": held[k]} for k in old}
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["drift_pd"] = {k: self.drift_pd(k) for k in self.tables}
+        d["sources_pd"] = self.sources()
         return d
 
     def to_json(self, **kw) -> str:
         return json.dumps(self.to_dict(), **kw)
 
 
-def _tables(case, operations, positions, kind, cache):
-    eyes = tuple(dataclasses.replace(e, offset_kind=kind)
-                 for e in eyes_in_version(case, operations))
-    rows = gaze_table(version_angles(positions, eyes, cache))
+def _eyes(case, operations, reading, geometry):
+    _, offset_kind, rule = next(r for r in READINGS if r[0] == reading)
+    out = []
+    for e in eyes_in_version(case, operations):
+        eye = held_at(e.eye, e.healthy) if geometry == "held" else e.eye
+        out.append(dataclasses.replace(e, eye=eye, offset_kind=offset_kind, command_rule=rule))
+    return tuple(out)
+
+
+def _tables(case, operations, positions, reading, geometry, cache):
+    rows = gaze_table(version_angles(positions, _eyes(case, operations, reading, geometry),
+                                     cache))
     return ({r.position: r.horizontal_pd for r in rows if r.gaze_vertical_deg == 0.0},
-            {r.position: r.vertical_pd for r in rows if r.gaze_horizontal_deg == 0.0})
+            {r.position: r.vertical_pd for r in rows if r.gaze_horizontal_deg == 0.0},
+            {r.position: r.torsion_deg for r in rows if r.position == "primary"})
 
 
 def _mechanism_row(pos, component, a, R0, R1, angle0, angle1, pre, post, axis):
@@ -196,7 +253,8 @@ def _mechanism_row(pos, component, a, R0, R1, angle0, angle1, pre, post, axis):
 
 def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
                     procedure: str = "unilateral", *, lateral_deg: float = DEFAULT_LATERAL_DEG,
-                    offset_kind: str = "gaze", **plan_kwargs) -> ComitanceStudy:
+                    offset_kind: str = "position", geometry: str = "free",
+                    **plan_kwargs) -> ComitanceStudy:
     """Primary and lateral deviations before and after the planned ``procedure`` for both
     readings of a comitant deviation, and at each gaze the torque the surgery changes and the
     stiffness that turns it into rotation (module docstring). ``plan_kwargs`` go to
@@ -204,22 +262,25 @@ def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
     pulleys, tone, recession_mm, ...). The mechanism rows are for the patient's eye."""
     from ..checks import choice
 
-    choice(offset_kind, "offset kind", OFFSET_KINDS)
+    choice(offset_kind, "offset kind", READING_NAMES)
+    choice(geometry, "path geometry", GEOMETRIES)
     result = plan_procedure(deviation_pd, kind, procedure, lateral_deg=lateral_deg,
                             **plan_kwargs)
     positions = nine_gaze_positions(lateral_deg)[:5]  # primary, right, left, up, down
     ops = result.operations_performed()
     case = result.case
     cache = case.cache()  # the healthy twins' commands, solved once for every table
-    tables, vertical = {}, {}
-    for k in OFFSET_KINDS:
-        (h_pre, v_pre), (h_post, v_post) = (_tables(case, o, positions, k, cache)
-                                            for o in ((), ops))
-        tables[k] = {"preop": h_pre, "postop": h_post}
-        vertical[k] = {"preop": v_pre, "postop": v_post}
-    pre_eye, post_eye = (next(dataclasses.replace(e, offset_kind=offset_kind)
-                              for e in eyes_in_version(case, o) if e.role == "patient")
-                         for o in ((), ops))
+    tables, vertical, torsion = {}, {}, {}
+    for name in READING_NAMES:
+        h_pre, v_pre, t_pre = _tables(case, (), positions, name, "free", cache)
+        for g in GEOMETRIES if name != "constant" else ("free",):
+            h_post, v_post, t_post = _tables(case, ops, positions, name, g, cache)
+            key = f"{name}/{g}"
+            tables[key] = {"preop": h_pre, "postop": h_post}
+            vertical[key] = {"preop": v_pre, "postop": v_post}
+            torsion[key] = {"preop": t_pre["primary"], "postop": t_post["primary"]}
+    pre_eye, post_eye = (next(e for e in _eyes(case, o, offset_kind, geometry)
+                              if e.role == "patient") for o in ((), ops))
     h = np.array([p.horizontal_deg for p in positions])
     v = np.array([p.vertical_deg for p in positions])
     start, acts, _, _ = eye_command(pre_eye, h, v, cache)
@@ -249,7 +310,7 @@ def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
     study = ComitanceStudy(
         description=result.description, deviation_pd=float(deviation_pd), kind=kind,
         side=case.patient_eye.model.side, lateral_deg=float(positions[1].horizontal_deg),
-        vertical_tables=vertical,
+        vertical_tables=vertical, torsion_primary=torsion, geometry=geometry,
         force_law=patient.law.name, objective=patient.objective.name, paths=patient.paths,
         tone=float(case.tone), tables=tables, offset_kind=offset_kind, mechanism=tuple(rows),
         notes=notes)
@@ -268,23 +329,34 @@ def format_comitance_study(s: ComitanceStudy) -> str:
              f"tone {s.tone:.6g}",
              f"  horizontal deviation PD (+ exo / - eso), {s.side} eye charted, lateral gaze "
              f"{s.lateral_deg:g} deg:",
-             f"  {'comitant pathology':36s} | pre-op prim / abd / add | post-op prim / abd / "
-             f"add | post-op drift abd / add"]
-    for k in OFFSET_KINDS:
-        pre, post = s.tables[k]["preop"], s.tables[k]["postop"]
-        d = s.drift_pd(k)
-        lines.append(f"  {OFFSET_TITLES[k]:36s} | {pre['primary']:+6.2f} {pre[abd]:+6.2f} "
-                     f"{pre[add]:+6.2f}    | {post['primary']:+6.2f} {post[abd]:+6.2f} "
-                     f"{post[add]:+6.2f}     | {d['abduction']:+6.2f} {d['adduction']:+6.2f}")
-    vt = s.vertical_tables[s.offset_kind]
-    lines += [f"  vertical deviation PD (+ = {s.side} eye hyper), {OFFSET_TITLES[s.offset_kind]}: "
-              "pre-op prim / up / down "
-              + " ".join(f"{vt['preop'][q]:+6.2f}" for q in ("primary", "up", "down"))
-              + " | post-op " + " ".join(f"{vt['postop'][q]:+6.2f}"
-                                         for q in ("primary", "up", "down")),
+             f"  {'comitant command (cyclovertical share)':44s} | path | pre-op prim / abd / "
+             "add | post-op prim / abd / add | drift abd / add | post-op V prim / up / down "
+             "| T prim"]
+    for name in READING_NAMES:
+        for g in GEOMETRIES if name != "constant" else ("free",):
+            key = f"{name}/{g}"
+            pre, post = s.tables[key]["preop"], s.tables[key]["postop"]
+            d, vt = s.drift_pd(key), s.vertical_tables[key]["postop"]
+            title = OFFSET_TITLES[name] if g == "free" else ""
+            lines.append(
+                f"  {title:44s} | {g:4s} | {pre['primary']:+6.2f} {pre[abd]:+6.2f} "
+                f"{pre[add]:+6.2f}    | {post['primary']:+6.2f} {post[abd]:+6.2f} "
+                f"{post[add]:+6.2f}    | {d['abduction']:+6.2f} {d['adduction']:+6.2f}  | "
+                f"{vt['primary']:+6.2f} {vt['up']:+6.2f} {vt['down']:+6.2f}       | "
+                f"{s.torsion_primary[key]['postop']:+5.2f}")
+    vt = s.vertical_tables["position/free"]["preop"]
+    lines.append("  pre-op vertical PD prim / up / down (default): "
+                 + " ".join(f"{vt[q]:+6.2f}" for q in ("primary", "up", "down")))
+    lines.append("  by source, PD (same surgery): former (whole command, free path) = "
+                 "construction (cyclovertical share) + path (free minus held) + left (held)")
+    for k, v in s.sources().items():
+        lines.append(f"    {k:10s} {v['former']:+7.2f} = {v['construction']:+7.2f} + "
+                     f"{v['path']:+7.2f} + {v['left']:+7.2f}")
+    lines += [
               "",
-              f"  the surgery at each gaze ({OFFSET_TITLES[s.offset_kind]}), the patient's eye "
-              "under its command: the torque it adds at the pre-op position (N·mm),",
+              f"  the surgery at each gaze ({OFFSET_TITLES[s.offset_kind]}, {s.geometry} path), "
+              "the patient's eye under its pre-op command held: the torque it adds at the "
+              "pre-op position (N·mm),",
               "  the correction (deg) = torque / the operated eye's secant stiffness over the "
               "correction (N·mm/rad), by source; and the first Newton step",
               "  (torque / tangent stiffness at the pre-op position)"]
@@ -322,8 +394,11 @@ def add_arguments(p) -> None:
     p.add_argument("--recession", type=float, default=None, metavar="MM",
                    help="unilateral: recession to simulate, mm (default: the planned one on "
                         "the 0.5 mm grid)")
-    p.add_argument("--offset", choices=OFFSET_KINDS, default="gaze",
-                   help="comitant reading the mechanism rows are for (default: gaze)")
+    p.add_argument("--offset", choices=READING_NAMES, default="position",
+                   help="comitant reading the mechanism rows are for (default: position)")
+    p.add_argument("--geometry", choices=GEOMETRIES, default="free",
+                   help="the recessed path the mechanism rows are for (default: free, the "
+                        "model's)")
     p.add_argument("--lateral", type=float, default=DEFAULT_LATERAL_DEG, metavar="DEG",
                    help=f"lateral gaze, deg (default {DEFAULT_LATERAL_DEG:g})")
     p.add_argument("--patient", default=None, help="patient URDF (default: the bundled "
@@ -338,7 +413,7 @@ def add_arguments(p) -> None:
 def main(args) -> str:
     extra = {} if args.recession is None else {"recession_mm": args.recession}
     s = comitance_study(args.deviation, args.kind, args.procedure, lateral_deg=args.lateral,
-                        offset_kind=args.offset, patient=args.patient, pulleys=args.pulleys,
+                        offset_kind=args.offset, geometry=args.geometry, patient=args.patient, pulleys=args.pulleys,
                         pathology=args.pathology,
                         force_law=args.force_law, objective=args.objective, paths=args.paths,
                         tone=args.tone, **extra)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from ..model.innervation import DEFAULT_COMMAND_RULE
 from ..model.patient import MUSCLES, Patient, PatientModel
 from ..solvers.activation import DEFAULT_ALPHA
 from ..solvers.versions import EyeInVersion, InnervationCache
@@ -135,7 +136,10 @@ def eyes_in_version(case: Case, operations=()) -> list[EyeInVersion]:
     for e in case.eyes:
         ops = [op for op in operations if op.eye == e.role]
         head_sign = side if e.role == "patient" else -side
+        # the cyclovertical share of the eye's own position is the comitant command's
+        # (pineye.model.innervation); a strength pathology keeps the gaze's whole command
+        rule = DEFAULT_COMMAND_RULE if e.pathology == "comitant" else "gaze"
         out.append(EyeInVersion(operated_patient(e.pathological(), ops), e.healthy, head_sign,
                                 e.role, e.offset_deg,
-                                vertical_offset_deg=e.vertical_offset_deg))
+                                vertical_offset_deg=e.vertical_offset_deg, command_rule=rule))
     return out

@@ -68,6 +68,7 @@ import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
 from ..solvers.result import TOLERANCES, SolverResult
+from .pathology import aligned_command
 from ..solvers.activation import DEFAULT_ALPHA, activation_tangent
 from ..solvers.equilibrium import equilibrium
 from ..solvers.versions import clinical_fick, listing_rotation_array
@@ -410,8 +411,11 @@ def _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone, cal
         notes.append("near measurements read but not fitted (no vergence in the static "
                      "model): " + ", ".join(near))
     mask = planning.MUSCLE_MASKS[muscle]
-    if comitant:
-        path = planning.PathologyModel(pathology, None, 1.0, a0, float(x[0]), it, mask,
+    if comitant:  # the recession fit holds the aligned eye's command (model.innervation)
+        own = planning.comitant_command(pm, 0.0, alpha=alpha, tone=tone, solver=solver,
+                                        vertical_offset_rad=float(x[1]))
+        aligned = aligned_command(np.asarray(a0), np.asarray(own.activations))
+        path = planning.PathologyModel(pathology, None, 1.0, aligned, float(x[0]), it, mask,
                                        float(x[1]))
     else:
         path = planning.PathologyModel(pathology, carrier_name, float(x[0]),

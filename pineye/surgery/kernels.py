@@ -28,16 +28,19 @@ def simulate_recession_angles(patient, activations, mask, force_ratio, recession
                               pathology_mask=None):
     """Equilibria and clinical angles (rad) after each recession of ``recessions_m`` (k,)
     m of the masked muscle, in the eye whose ``pathology_mask`` muscle (default: the
-    recessed one) carries ``force_ratio``: pure JAX, vmapped over the recessions."""
+    recessed one) carries ``force_ratio``: pure JAX, vmapped over the recessions.
+    ``activations``: (6,) the command of every recession, or (k, 6) one per recession."""
     sick = with_force_ratio(patient, mask if pathology_mask is None else pathology_mask,
                             force_ratio)
+    recessions_m = jnp.asarray(recessions_m, dtype=float)
+    commands = jnp.broadcast_to(activations, recessions_m.shape + (6,))
 
-    def one(r):
-        eq = equilibrium(activations, recessed(sick, mask, r))
+    def one(a, r):
+        eq = equilibrium(a, recessed(sick, mask, r))
         h, v, t = fick_from_rotation(eq.rotation)
         return eq, jnp.array([patient.side * h, v, patient.side * t])
 
-    return jax.vmap(one)(recessions_m)
+    return jax.vmap(one)(commands, recessions_m)
 
 
 jit_fit_force_ratio = jax.jit(fit_force_ratio)

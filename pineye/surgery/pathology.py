@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from ..solvers.equilibrium import equilibrium
+from ..model.innervation import composed_command
 from ..model.plant import net_torque
 from ..model.rotations import fick_from_rotation
 from ..solvers.result import TOLERANCES, SolverResult, Status, first_status
@@ -134,8 +135,9 @@ def comitant_command(patient, alpha, tone, offset_rad, vertical_offset_rad=0.0):
     activations (6,) holding the healthy twin at abduction ``offset_rad`` and elevation
     ``vertical_offset_rad`` (rad, clinical signs; the Listing rotation of those Fick
     angles), solved in JAX (:func:`pineye.solvers.boxqp.gaze_activations`); returns
-    (activations, the KKT test passed). The one definition of what the comitant patient's
-    eye receives: the planners (single, compiled, batched, uncertainty) call it."""
+    (activations, the KKT test passed). The one definition of what the unoperated comitant
+    eye receives (the planners, single, compiled, batched, uncertainty, call it); once
+    aligned its cyclovertical share is its own position's (:func:`aligned_command`)."""
     from ..solvers.boxqp import gaze_activations
     from ..solvers.versions import listing_rotation_array
 
@@ -144,14 +146,26 @@ def comitant_command(patient, alpha, tone, offset_rad, vertical_offset_rad=0.0):
     return a, ok
 
 
+def aligned_command(command, own_position_command):
+    r"""The comitant eye's command once aligned, the one the recession fits hold
+    (:mod:`pineye.model.innervation`): the horizontal recti's (LR, MR) activations of
+    ``command`` (:func:`comitant_command` for primary gaze + offset: vergence innervation
+    is horizontal), the cyclovertical muscles' of ``own_position_command`` (the twin's
+    command for the aligned eye's own position, primary gaze at the offset's elevation).
+    Before surgery the eye sits at the offset, where the two coincide: ``command`` is the
+    unoperated eye's whole command. (6,) each, numpy or JAX."""
+    return composed_command(command, own_position_command)
+
+
 class ComitantFitInfo(NamedTuple):
     """The comitant fit's extras (``aux`` of its :class:`SolverResult`, whose ``value`` is
     the command's abduction offset in rad, exo +, read also as ``offset_rad``, and whose
     ``residual`` is |D - target| in rad). Status: CONVERGED, INNER_FAILED (the command's QP
     failed its KKT test or the eye has no stable gaze under it), MAX_ITERATIONS."""
 
-    activations: jax.Array  # (6,) the command: the twin's activations holding gaze + offset
-    rotation: jax.Array  # primary-gaze equilibrium of the eye under that command
+    activations: jax.Array  # (6,) the aligned eye's command (aligned_command), the fits'
+    unoperated_activations: jax.Array  # (6,) the twin's command holding gaze + offset
+    rotation: jax.Array  # primary-gaze equilibrium of the eye under the unoperated command
     deviation_rad: jax.Array  # its horizontal deviation (+ = abduction)
     qp_ok: jax.Array  # the command's QP solution passed the KKT test
     value_name = "offset_rad"
@@ -161,7 +175,8 @@ class ComitantFitInfo(NamedTuple):
 ComitantFit = SolverResult
 
 
-def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0) -> SolverResult:
+def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0,
+                 own_position_command=None) -> SolverResult:
     r"""The comitant pathology of one eye, pure JAX (jit, vmap): the command
     :math:`a(\delta)` of :func:`comitant_command` and the fixed-point iteration
     :math:`\delta \leftarrow \delta - (D(\delta) - D_{meas})` on the primary-gaze
@@ -170,7 +185,12 @@ def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0) -> S
     (alpha trades torque for effort) leaves the eye ~1e-4 PD short of the offset, and
     :math:`dD/d\delta \approx 1`, so the plain fixed point converges in 2-3 steps: a
     Newton or Anderson step (optimistix) would not take fewer, and costs a derivative of
-    the QP. Kept as this loop for that reason."""
+    the QP. Kept as this loop for that reason.
+
+    The fitted command is the unoperated eye's (``unoperated_activations``);
+    ``activations`` is the aligned eye's (:func:`aligned_command`), with the cyclovertical
+    share of ``own_position_command`` (the twin's command for primary gaze at the offset's
+    elevation; solved here when None, a caller holding it passes it)."""
     from ..solvers.equilibrium import equilibrium_without_tangent
 
     def evaluate(offset, R0):
@@ -196,11 +216,17 @@ def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0) -> S
     init = (target, jnp.zeros(6), jnp.eye(3), jnp.asarray(0, dtype=jnp.int32),
             jnp.zeros_like(target), jnp.asarray(True), jnp.asarray(True))
     offset, a, R, k, error, ok, qp_ok = jax.lax.while_loop(cond, body, init)
+    if own_position_command is None:
+        own_position_command, own_ok = comitant_command(patient, alpha, tone, 0.0,
+                                                        vertical_offset_rad)
+        qp_ok = qp_ok & own_ok
+        ok = ok & own_ok
+    aligned = aligned_command(a, own_position_command)
     residual = jnp.abs(error)
     status = first_status((~ok, Status.INNER_FAILED),
                           (~(residual <= COMITANT_TOLERANCE_RAD), Status.MAX_ITERATIONS))
     return SolverResult(offset, status, k, residual,
-                        ComitantFitInfo(a, R, error + target_rad, qp_ok))
+                        ComitantFitInfo(aligned, a, R, error + target_rad, qp_ok))
 
 
 # ----------------------------------------------------------------------------- kinds
@@ -211,8 +237,11 @@ def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0) -> S
 #   muscles, abnormal innervation, the accepted nature of comitant strabismus. The patient's
 #   eye receives, in every gaze, the healthy command for that gaze plus the deviation: the
 #   command holding the healthy twin at abduction theta + delta, delta = +-atan(PD/100)
-#   (exo +). Nothing is fitted: the unoperated eye sits at delta in every horizontal gaze.
-#   The surgery then changes the muscles, not the command.
+#   (exo +), for its horizontal recti, and the command of the eye's own orbital position
+#   for its cyclovertical muscles (vergence innervation is horizontal; vertical fusion holds
+#   the eye at the target's elevation: pineye.model.innervation). Nothing is fitted: the
+#   unoperated eye sits at delta in every horizontal gaze. The surgery then changes the
+#   muscles, and the cyclovertical share follows the eye to where the surgery puts it.
 # * ``overacting``: the operated muscle's F_max scaled up, the healthy command (the seed
 #   paper's; :func:`fit_force_ratio`).
 # * ``paretic``: the antagonist of the operated muscle weak, its F_max scaled down (a sixth

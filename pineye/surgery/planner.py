@@ -6,13 +6,17 @@ r"""The compiled planner: a whole one-muscle plan as one jitted program over the
    active-set method (:func:`pineye.solvers.boxqp.gaze_activations`, KKT-checked);
 2. the pathology explaining the measured deviation :math:`D_{meas} = \pm\arctan(PD/100)`:
    ``"comitant"``, the command of :func:`pineye.surgery.pathology.comitant_command` with its
-   offset fitted (:func:`~pineye.surgery.pathology.fit_comitant`); ``"overacting"`` or
+   offset fitted (:func:`~pineye.surgery.pathology.fit_comitant`): the unoperated eye's
+   command, and the aligned eye's (:func:`~pineye.surgery.pathology.aligned_command`: the
+   horizontal recti's share of it, the cyclovertical muscles' of the healthy primary-gaze
+   command of step 1; :mod:`pineye.model.innervation`), which steps 3-4 hold; ``"overacting"`` or
    ``"paretic"``, the carrier's force ratio (:func:`~pineye.surgery.pathology.fit_force_ratio`);
 3. the recession r* zeroing the deviation (:func:`pineye.surgery.recession.fit_recession`)
    and its chord (m);
 4. the three what-ifs of a plan: the equilibria after r*, after r* on the 0.5 mm grid (not
    beyond the cap) and after the cap (when r* exceeds it; r* again otherwise), and two
-   recessions given by the caller (the what-if of :func:`pineye.surgery.planning.simulate`).
+   recessions given by the caller (the what-if of :func:`pineye.surgery.planning.simulate`),
+   and the unoperated eye under its own command (no recession: the measured deviation).
 
 Every solve returns a :class:`~pineye.solvers.result.SolverResult`; the host reads the
 whole :class:`PlanProgramResult` in one transfer and raises the error of the first step
@@ -53,14 +57,17 @@ class PlanProgramResult(NamedTuple):
     healthy_kkt: jax.Array  # the box-QP KKT residual (scaled N·mm units)
     healthy_qp_ok: jax.Array  # it passed the KKT test
     pathology: SolverResult  # the comitant offset or the force ratio fit
-    patient_activations: jax.Array  # (6,) the patient's command in primary gaze
+    patient_activations: jax.Array  # (6,) the patient's command in primary gaze, aligned
+    unoperated_activations: jax.Array  # (6,) its command before surgery (comitant: gaze +
+    # offset for all six muscles; else the same as patient_activations)
     force_ratio: jax.Array  # the carrier's F_max / nominal (1 for comitant)
     recession: SolverResult  # r* (m of sclera)
     recession_chord_m: jax.Array  # the chord of r* (m)
     simulated_m: jax.Array  # (5,) the simulated recessions: r*, rounded, cap-or-r*, extra (m)
     exceeds_cap: jax.Array  # r* > cap
-    equilibria: SolverResult  # (5,) equilibria after each simulated recession
-    angles_rad: jax.Array  # (5, 3) their (horizontal, vertical, torsion) angles, clinical signs
+    equilibria: SolverResult  # (6,) equilibria after each simulated recession, then of
+    # the unoperated eye under unoperated_activations
+    angles_rad: jax.Array  # (6, 3) their (horizontal, vertical, torsion) angles, clinical signs
 
 
 def on_grid_array(value_mm, cap_mm):
@@ -80,12 +87,14 @@ def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, a
     (False: overacting or paretic, which differ only in carrier and range)."""
     A, b, healthy, qp_ok, kkt = gaze_activations(patient, alpha, tone)
     if comitant:
-        fit = fit_comitant(patient, alpha, tone, target_rad)
+        fit = fit_comitant(patient, alpha, tone, target_rad, own_position_command=healthy)
         acts, ratio, pmask = fit.activations, jnp.asarray(1.0), mask
+        unoperated = fit.unoperated_activations
     else:
         fit = fit_force_ratio(patient, healthy, carrier_mask, target_rad,
                               (ratio_range[0], ratio_range[1]))
         acts, ratio, pmask = healthy, fit.value, carrier_mask
+        unoperated = healthy
     sick = with_force_ratio(patient, pmask, ratio)
     rec = fit_recession(sick, acts, mask)
     r_m = rec.value
@@ -94,8 +103,14 @@ def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, a
     simulated = jnp.concatenate([jnp.stack([r_mm, on_grid_array(r_mm, cap_mm),
                                             jnp.where(exceeds, cap_mm, r_mm)]) * MM,
                                  jnp.asarray(extra_m, dtype=float)])
-    eqs, angles = simulate_recession_angles(patient, acts, mask, ratio, simulated, pmask)
-    return PlanProgramResult(healthy, A @ healthy + b, kkt, qp_ok, fit, acts, ratio, rec,
+    # one vmapped equilibrium per (command, recession): the plan's under the aligned
+    # command, then the unoperated eye under its own
+    commands = jnp.concatenate([jnp.broadcast_to(acts, (simulated.shape[0], 6)),
+                                unoperated[None, :]])
+    eqs, angles = simulate_recession_angles(patient, commands, mask, ratio,
+                                            jnp.concatenate([simulated, jnp.zeros(1)]), pmask)
+    return PlanProgramResult(healthy, A @ healthy + b, kkt, qp_ok, fit, acts, unoperated,
+                             ratio, rec,
                              recession_chord(patient, mask, r_m), simulated, exceeds, eqs,
                              angles)
 

@@ -28,8 +28,8 @@ from ..solvers.activation import (DEFAULT_ALPHA, ActivationResult, activations_h
 from ..solvers.boxqp import ACTIVE_SET_STEPS
 from ..solvers.result import TOLERANCES
 from .pathology import (COMITANT_TOLERANCE_RAD, DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE,
-                        check_pathology,
-                        pathological_muscle, ratio_range_for)
+                        aligned_command, check_pathology, pathological_muscle,
+                        ratio_range_for)
 from ..model.forcelaw import check_force_law, force_law_name, with_force_law
 from ..model.objective import check_objective, objective_name, with_objective
 from ..model.paths import check_paths, paths_name, with_paths
@@ -409,6 +409,14 @@ class PathologyModel:
     iterations: int
     pathology_mask: np.ndarray  # one-hot of ``muscle`` (the operated muscle's for comitant)
     vertical_offset_rad: float = 0.0  # comitant: elevation offset of the command (hyper +)
+    # comitant: the unoperated eye's command (the whole command for primary gaze + offset,
+    # where its cyclovertical share is its own position's); ``activations`` is the aligned
+    # eye's, which the recession fits hold (pineye.model.innervation). None: the same.
+    preop_activations: np.ndarray | None = None
+
+    @property
+    def unoperated_activations(self) -> np.ndarray:
+        return self.activations if self.preop_activations is None else self.preop_activations
 
 
 COMITANT_MAX_ITERATIONS = TOLERANCES.max_iterations
@@ -464,8 +472,12 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
                 f"the comitant command for {deviation_pd:g} PD did not converge "
                 f"(off by {pd_from_rad(error):.2g} PD)", status=Status.MAX_ITERATIONS, solver="comitant",
                 value=deviation_pd)
-        return PathologyModel(pathology, None, 1.0, np.asarray(cmd.activations), offset,
-                              iterations, mask)
+        # The command the recession fits hold is the one the eye receives once aligned:
+        # the horizontal recti's for gaze + offset, the cyclovertical muscles' for primary
+        # gaze (its own position; pineye.model.innervation).
+        aligned = aligned_command(np.asarray(cmd.activations), np.asarray(healthy))
+        return PathologyModel(pathology, None, 1.0, aligned, offset, iterations, mask,
+                              preop_activations=np.asarray(cmd.activations))
     fit, mask = fit_pathology(pm, healthy, carrier, kind, deviation_pd,
                               ratio_range_for(pathology))
     return PathologyModel(pathology, carrier, float(fit.force_ratio), np.asarray(healthy), 0.0,
@@ -617,7 +629,8 @@ def _run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, ton
                 f"{pd_from_rad(float(fit.deviation_rad) - target):.2g} PD)",
                 status=status, solver="comitant", value=deviation_pd)
         return out, PathologyModel(pathology, None, 1.0, np.asarray(out.patient_activations),
-                                   float(fit.value), int(fit.iterations), mask)
+                                   float(fit.value), int(fit.iterations), mask,
+                                   preop_activations=np.asarray(out.unoperated_activations))
     _raise_unless_fitted(fit, carrier, kind, deviation_pd, ratio_range_for(pathology))
     return out, PathologyModel(pathology, carrier, float(fit.value),
                                np.asarray(out.healthy_activations), 0.0, int(fit.iterations),
@@ -769,15 +782,18 @@ def simulate(recession_mm: float, deviation_pd: float, kind: str = "exo", *,
     if solver == "proxsuite":  # the compiled planner's pathology and what-if (as plan's)
         out, path = _run_plan_program(pm, muscle, kind, float(deviation_pd), cap, pathology,
                                       alpha, tone, (0.0, r))
-        if path is not None:
-            before, after = _read_simulations(jax.tree.map(lambda x: x[3:], out.equilibria),
-                                              out.angles_rad[3:], [0.0, r])
+        if path is not None:  # 'before': the unoperated eye under its own command
+            pick = np.array([5, 4])
+            before, after = _read_simulations(jax.tree.map(lambda x: x[pick], out.equilibria),
+                                              out.angles_rad[pick], [0.0, r])
     if path is None:
         act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
         path = explain_deviation(pm, act.activations, muscle, kind, float(deviation_pd),
                                  pathology, alpha=alpha, tone=tone, solver=solver)
-        before, after, _ = simulate_recessions(pm, path.activations, mask, path.force_ratio,
-                                               [0.0, r, r], path.pathology_mask)
+        _, after, _ = simulate_recessions(pm, path.activations, mask, path.force_ratio,
+                                          [0.0, r, r], path.pathology_mask)
+        before = simulate_recessions(pm, path.unoperated_activations, mask, path.force_ratio,
+                                     [0.0, 0.0, 0.0], path.pathology_mask)[0]
     return Simulation(
         patient=pm.name if pm.path is None else str(pm.path),
         kind=kind,

@@ -75,6 +75,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
+from ..model.innervation import composed_command
 from ..model.patient import MUSCLES
 from ..model.rotations import fick_from_rotation
 from ..solvers.activation import DEFAULT_ALPHA
@@ -86,8 +87,9 @@ from .operations import GRID_MM, MAX_RESECTION_MM, on_grid, recession_cap_mm
 from .cases import patient_label
 from .kernels import jit_fit_recession, resected
 from .procedures import PROCEDURES
-from .pathology import (DEFAULT_PATHOLOGY, check_pathology, horizontal_deviation,
-                        pathological_muscle, ratio_range_for, with_force_ratio)
+from .pathology import (DEFAULT_PATHOLOGY, aligned_command, check_pathology,
+                        horizontal_deviation, pathological_muscle, ratio_range_for,
+                        with_force_ratio)
 from ..model.insertions import recession_path, with_insertion
 from .recession import RECESSION_SEARCH_RANGE_M, fit_recession, read_recession_fit, recessed
 
@@ -176,13 +178,18 @@ def _batched_recession_from(sick, activations, mask, start_m):
                                                                             start_m)
 
 
-def _command(x, patient, alpha, tone, carrier_mask, comitant: bool):
+def _command(x, patient, alpha, tone, carrier_mask, comitant: bool, aligned: bool = False):
     """(command, eye) of one pathology with parameter x: comitant, the twin's command
-    holding abduction x (rad) and the eye as it is; else the healthy primary-gaze command
+    holding abduction x (rad) (``aligned``: its horizontal recti's share with the
+    cyclovertical muscles' of primary gaze, the aligned eye's command,
+    pineye.model.innervation) and the eye as it is; else the healthy primary-gaze command
     and the eye with the carrier's F_max x x."""
     if comitant:
         R = listing_rotation_array(x, 0.0, patient.side)
-        return batch.interior_qp(patient, alpha, tone, R)[2], patient
+        a = batch.interior_qp(patient, alpha, tone, R)[2]
+        if aligned:
+            a = aligned_command(a, batch.interior_qp(patient, alpha, tone)[2])
+        return a, patient
     return batch.interior_qp(patient, alpha, tone)[2], with_force_ratio(patient, carrier_mask, x)
 
 
@@ -201,7 +208,7 @@ def _linearised_recession(theta, base, op_mask, ant_mask, carrier_mask, alpha, t
         return horizontal_deviation(equilibrium(a, eye).rotation, p_)
 
     def post(r, x, p_):
-        a, eye = _command(x, p_, alpha, tone, carrier_mask, comitant)
+        a, eye = _command(x, p_, alpha, tone, carrier_mask, comitant, aligned=True)
         eye = recessed(resected(eye, ant_mask, resection_m), op_mask, r)
         return horizontal_deviation(equilibrium(a, eye).rotation, p_)
 
@@ -224,8 +231,37 @@ def _gaze_one(healthy, eye, alpha, tone, command_h, target_h, v):
     return d, qp_ok & eq.converged & eq.stable & jnp.all(jnp.isfinite(d))
 
 
+#: steps of the cyclovertical share's fixed point in a drawn eye (pineye.model.innervation)
+OWN_POSITION_STEPS = 6
+
+
+def _gaze_one_own_position(healthy, eye, alpha, tone, command_h, target_h, v):
+    """:func:`_gaze_one` for a comitant eye: the horizontal recti's command of the gaze +
+    offset, the cyclovertical muscles' of the eye's own position, iterated
+    ``OWN_POSITION_STEPS`` times (pineye.model.innervation; the table's rule)."""
+    s = healthy.side
+    Rc = listing_rotation_array(command_h, v, s)
+    _, _, a, qp_ok = batch.interior_qp(healthy, alpha, tone, Rc)
+    eq = equilibrium_without_tangent(a, eye, Rc)
+
+    def step(_, carry):
+        R, ok = carry
+        Ro = listing_rotation_array(clinical_fick(R, s)[0], v, s)
+        _, _, own, own_ok = batch.interior_qp(healthy, alpha, tone, Ro)
+        e = equilibrium_without_tangent(composed_command(a, own), eye, Ro)
+        return e.rotation, ok & own_ok & e.converged & e.stable
+
+    R, ok = jax.lax.fori_loop(0, OWN_POSITION_STEPS, step,
+                              (eq.rotation, qp_ok & eq.converged & eq.stable))
+    d = clinical_fick(R, s) - clinical_fick(listing_rotation_array(target_h, v, s), s)
+    return d, ok & jnp.all(jnp.isfinite(d))
+
+
 _gazes_one_eye = jax.vmap(_gaze_one, in_axes=(None, None, None, None, 0, 0, 0))
 _batched_gazes = jax.jit(jax.vmap(_gazes_one_eye, in_axes=(0, 0, None, None, 0, None, None)))
+_batched_gazes_own_position = jax.jit(jax.vmap(
+    jax.vmap(_gaze_one_own_position, in_axes=(None, None, None, None, 0, 0, 0)),
+    in_axes=(0, 0, None, None, 0, None, None)))
 
 
 # ----------------------------------------------------------------------------- results
@@ -426,7 +462,10 @@ def describe_pathology_refit(pathology: str, muscle: str) -> str:
 @dataclass(frozen=True)
 class DrawnEyes:
     """The drawn eyes with their pathology refitted: command (n, 6) and eye (stacked
-    Patient, pathology included) per draw; ``valid`` marks the usable draws."""
+    Patient, pathology included) per draw; ``valid`` marks the usable draws. The command
+    is the one the recession fits hold (comitant: the aligned eye's,
+    pineye.model.innervation); ``unoperated_activations`` the eye's before surgery
+    (comitant: the twin's command for gaze + offset; else the same)."""
 
     patients: object  # stacked Patient, unoperated, without pathology (the healthy twins)
     sick: object  # stacked Patient with the pathology's F_max (comitant: = patients)
@@ -435,6 +474,7 @@ class DrawnEyes:
     valid: np.ndarray
     dropped: dict
     times: dict
+    unoperated_activations: jax.Array | None = None
 
 
 def draw_eyes(st: _Setting, n: int, seed: int, sd=None) -> DrawnEyes:
@@ -452,6 +492,7 @@ def draw_eyes(st: _Setting, n: int, seed: int, sd=None) -> DrawnEyes:
         fit = batch.ready(batch.batched_fit_comitant(cohort.patients, st.alpha, st.tone, targets))
         act_ok, fitted = np.asarray(fit.qp_ok), np.asarray(fit.converged)
         acts, sick, param = fit.activations, cohort.patients, np.asarray(fit.offset_rad)
+        unoperated = fit.unoperated_activations
     else:
         acts, act_ok, _, _ = batch.batch_activations(cohort.patients, alpha=st.alpha,
                                                      tone=st.tone)
@@ -463,13 +504,14 @@ def draw_eyes(st: _Setting, n: int, seed: int, sd=None) -> DrawnEyes:
         fitted = np.asarray(fit.converged) & ~np.asarray(fit.at_bound)
         sick = batch.batched_with_force_ratio(cohort.patients, st.carrier_mask, fit.force_ratio)
         param = np.asarray(fit.force_ratio)
+        unoperated = acts
     t2 = time.perf_counter()
     times["activations"], times["pathology"] = t1 - t0, t2 - t1
     dropped = {"non_physical": int(np.sum(~physical)),
                "activation_failed": int(np.sum(physical & ~act_ok)),
                "no_pathology": int(np.sum(physical & act_ok & ~fitted))}
     return DrawnEyes(cohort.patients, sick, acts, param, physical & act_ok & fitted, dropped,
-                     times)
+                     times, unoperated)
 
 
 def _relative_pd(h_rad, eyes: int):
@@ -703,7 +745,8 @@ def nine_gaze_band(deviation_pd: float, kind: str = "exo", *, recession_mm: floa
     h = np.radians([p.horizontal_deg for p in positions]) * side  # this eye's abduction
     v = np.radians([p.vertical_deg for p in positions])
     offset = drawn.parameter if pathology == "comitant" else np.zeros(n)
-    d, ok = _batched_gazes(drawn.patients, eyes, st.alpha, st.tone,
+    gazes = _batched_gazes_own_position if pathology == "comitant" else _batched_gazes
+    d, ok = gazes(drawn.patients, eyes, st.alpha, st.tone,
                            jnp.asarray(h[None, :] + offset[:, None]), jnp.asarray(h),
                            jnp.asarray(v))
     d, ok = np.asarray(d), np.asarray(ok)
