@@ -227,7 +227,8 @@ def test_hess_chart_png(exo25, unilateral25, tmp_path):
     # (the plan holds the aligned eye's command; the chart lets the cyclovertical share
     # follow the eye, pineye.model.innervation: 0.01 deg apart 0.25 mm off the exact dose)
     assert centre.postop_x_deg == pytest.approx(rounded, abs=0.02)
-    assert abs(centre.postop_x_deg) < 0.6  # 0.25 mm off the exact dose x ~4 PD/mm = 1 PD
+    # r* 9.25 mm rounds to 9.5 mm: 0.25 mm off the exact dose x ~4.6 PD/mm = 1.16 PD (0.66 deg)
+    assert abs(centre.postop_x_deg) < math.degrees(math.atan(1.25 / 100.0))
     out = plot_hess(chart, tmp_path / "h.png")
     assert out.stat().st_size > 10_000
     with pytest.raises(PineyeError, match="post-operative"):
