@@ -1297,9 +1297,25 @@ def test_invariants(which, kind, d1, step, force_law, pathology, left_eye_file):
                 _surface="invariant: more deviation, more recession")
 
 
-def test_hill_plan_beyond_the_models_range_is_refused():
+def test_hill_plan_beyond_the_models_range_is_refused(monkeypatch):
     """96 PD of exotropia under the Hill law once needed less recession than 65 PD (14.54
-    against 14.69 mm): the dose-response check refuses it, naming the model's range."""
+    against 14.69 mm, when the comitant command moved the cyclovertical muscles too). With
+    the cyclovertical share of the eye's own position the Hill dose grows up to the 100 PD
+    limit (96 PD 15.02 mm, 100 PD 15.03 mm); the dose-response check still refuses a plan
+    whose recessed eye would keep none of a larger deviation, naming the model's range."""
+    from dataclasses import replace
+
+    from pineye.surgery import planning
+
+    r96 = pineye.plan(96.0, "exo", force_law="hill").recession_mm
+    assert pineye.plan(100.0, "exo", force_law="hill").recession_mm >= r96 - 1e-6
+    real = planning.simulate_recessions
+
+    def reversed_response(*args, **kwargs):  # the larger deviation fully corrected, and more
+        return [replace(d, horizontal_pd=-abs(d.horizontal_pd) - 1.0)
+                for d in real(*args, **kwargs)]
+
+    monkeypatch.setattr(planning, "simulate_recessions", reversed_response)
     with pytest.raises(NoSolutionError, match="beyond this model's range") as info:
         pineye.plan(96.0, "exo", force_law="hill")
     assert info.value.reason == "dose_response_reversed"
