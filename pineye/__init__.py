@@ -11,6 +11,11 @@ clinical outputs)::
     pm = pineye.load_patient("my_eye.urdf")            # a PatientModel
     spec = pineye.generate_patient(-9.0)               # a myopic eye (PatientSpec)
 
+Every result type (a frozen dataclass: ``Plan``, ``Simulation``, ``ProcedurePlan``,
+``MeasurementFit``, ``NineGaze``, ``HessChart``, ``IncomitanceReport``, ``BatchPlan``, ...)
+documents each field with its unit and serialises the same way: ``to_dict()`` (plain JSON
+values, no NaN) and ``to_json()`` (:mod:`pineye.records`).
+
 Errors are :mod:`pineye.errors` kinds (:class:`PineyeError` and its subclasses).
 
 **Precision.** The numerical core is JAX in float64. ``import pineye`` alone imports no JAX
@@ -43,21 +48,31 @@ _LAZY = {
     "Plan": "pineye.surgery.planning",
     "Simulation": "pineye.surgery.planning",
     "Deviation": "pineye.surgery.planning",
+    "StepInfo": "pineye.surgery.planning",
     "plan_procedure": "pineye.surgery.procedures",
     "ProcedurePlan": "pineye.surgery.procedures",
+    "MuscleDose": "pineye.surgery.procedures",
+    "EyeShare": "pineye.surgery.procedures",
     "Operation": "pineye.surgery.operations",
+    "BatchPlan": "pineye.surgery.batch",
     # measured fields of gaze: the pathology fitted to every position, and its plan
     "read_measurements": "pineye.surgery.measurements",
+    "Measurements": "pineye.surgery.measurements",
+    "Measurement": "pineye.surgery.measurements",
     "fit_measurements": "pineye.surgery.fit",
     "plan_measured": "pineye.surgery.fit",
     "MeasurementFit": "pineye.surgery.fit",
     "MeasuredPlan": "pineye.surgery.fit",
+    "PositionResidual": "pineye.surgery.fit",
     # clinical outputs
     "nine_gaze": "pineye.clinical.ninegaze",
     "NineGaze": "pineye.clinical.ninegaze",
     "incomitance_report": "pineye.clinical.ninegaze",
+    "IncomitanceReport": "pineye.surgery.incomitance",
+    "Incomitance": "pineye.surgery.incomitance",
     "hess_chart": "pineye.clinical.hess",
     "HessChart": "pineye.clinical.hess",
+    "HessPoint": "pineye.clinical.hess",
     "describe_patient": "pineye.clinical.describe",
     # other engines
     "export_osim": "pineye.interop.opensim",

@@ -4,16 +4,20 @@ safe reader of a user's input file)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
 from .errors import InputError, SolverError
+from .records import fields_of
 
 
 def require_finite(obj, what: str = "result", error: type[Exception] = SolverError):
     """Return ``obj``, or raise ``error`` naming the first NaN or infinite number found in it
-    (a float, or nested dicts, lists and tuples of them)."""
+    (a float, or nested dicts, lists, tuples, numpy arrays and result dataclasses of them:
+    a result is checked in memory, before :mod:`pineye.records` writes a non-finite number
+    as null)."""
 
     def walk(x, where):
         if isinstance(x, dict):
@@ -22,6 +26,11 @@ def require_finite(obj, what: str = "result", error: type[Exception] = SolverErr
         elif isinstance(x, (list, tuple)):
             for i, v in enumerate(x):
                 walk(v, f"{where}[{i}]")
+        elif dataclasses.is_dataclass(x) and not isinstance(x, type):
+            walk(fields_of(x), where)
+        elif isinstance(x, np.ndarray) and x.dtype.kind in "fc":
+            if not np.all(np.isfinite(x)):
+                raise error(f"{what}: {where.lstrip('.')} is not finite")
         elif isinstance(x, (float, np.floating)) and not math.isfinite(float(x)):
             raise error(f"{what}: {where.lstrip('.')} is not finite ({x})")
 

@@ -36,6 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..records import to_json_text
 from .common import output_file
 from ..errors import InputError, SolverError
 
@@ -806,7 +807,7 @@ def execute(options) -> str:
     """Run the benchmark and return the text to print (the table, or JSON)."""
     check_options(options)
     results = run(options)
-    text = json.dumps(results, indent=2) if options.json else format_table(results)
+    text = to_json_text(results, indent=2) if options.json else format_table(results)
     if options.out is not None:
         from ..outputs import write_text
 

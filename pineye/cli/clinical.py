@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..records import to_json_text
 from .common import add_pathology_flags, format_plan, format_simulation
 from ..errors import InputError
 
@@ -205,7 +206,7 @@ def cmd_hess(args) -> str:
                        inner_deg=args.inner, outer_deg=args.outer, grid_deg=args.grid,
                        **_common_kwargs(args), **kwargs)
     text = chart.to_json(indent=2)
-    require_finite(chart.to_dict(), "Hess chart")
+    require_finite(chart, "Hess chart")
     with writing(args.out, names, args.force) as tmp:  # all or nothing
         plot_hess(chart, tmp[names[0]], ("preop",))
         if chart.has_postop():
@@ -319,9 +320,7 @@ def plan_command(args) -> str:
                            **extra)
         extra_json, extra_text = decision_outputs(args, r)
         if args.json:
-            import json
-
-            return json.dumps({**r.to_dict(), **extra_json}, indent=2)
+            return to_json_text({**r.to_dict(), **extra_json}, indent=2)
         return format_procedure_plan(r) + extra_text
     from .decide import measured_plan
 
@@ -337,10 +336,8 @@ def plan_command(args) -> str:
 
     extra_json, extra_text = decision_outputs(args, p)
     if args.json:
-        import json
-
         d.update(extra_json)
-        return json.dumps(d, indent=2)
+        return to_json_text(d, indent=2)
     if d["two_muscle_alternatives"] and getattr(args, "_measurements", None) is not None:
         text += ("\n  (the two-muscle alternatives explain the measured primary deviation "
                  "alone, not the fitted field)")

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
+from ..records import to_json_text
 from .common import output_file
 
 
@@ -13,7 +13,7 @@ def cmd_describe(args) -> str:
     from ..model.patient import load_patient
 
     d = describe_patient(load_patient(args.patient), pulleys=args.pulleys)
-    return json.dumps(d, indent=2) if args.json else format_description(d)
+    return to_json_text(d, indent=2) if args.json else format_description(d)
 
 
 def _pairs(items, flag: str, n: int) -> dict:

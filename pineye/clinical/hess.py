@@ -15,8 +15,6 @@ in screen centimetres.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +23,7 @@ import numpy as np
 
 from ..solvers.activation import DEFAULT_ALPHA
 from ..checks import require_finite
+from ..records import Record
 from ..solvers.versions import GazePosition, check_gaze_angle, version_angles
 from ..surgery.cases import Case, eyes_in_version, patient_label, unilateral_case
 from ..surgery.procedures import plan_procedure
@@ -54,8 +53,12 @@ def hess_positions(inner_deg: float = INNER_DEG, outer_deg: float = OUTER_DEG
 
 
 @dataclass(frozen=True)
-class HessPoint:
-    """One chart target and where the charted eye points (deg; x + = patient's right)."""
+class HessPoint(Record):
+    """One chart target and where the charted eye points (deg; x + = patient's right, y + =
+    up): ``name`` and ``ring`` ("centre", "inner", "outer"); ``target_x_deg``,
+    ``target_y_deg``: the target the fixing eye fixes; ``preop_x_deg``, ``preop_y_deg``,
+    ``postop_x_deg``, ``postop_y_deg``: where the charted eye points before and after
+    surgery (post-op None without operations)."""
 
     name: str
     ring: str  # "centre", "inner", "outer"
@@ -68,25 +71,32 @@ class HessPoint:
 
 
 @dataclass(frozen=True)
-class HessChart:
+class HessChart(Record):
+    """A Hess-Lancaster chart of the patient's eye (:func:`hess_chart`), before and after
+    surgery. ``to_dict``/``to_json``: :mod:`pineye.records`.
+
+    Attributes: ``patient``; ``charted_eye``: the patient's eye ("right"/"left");
+    ``fixing_eye``: the eye that fixes the targets (the fellow); ``kind`` ("exo"/"eso") and
+    ``deviation_pd`` (PD): what was planned for; ``procedure``: the surgery, in words;
+    ``operations``: the operations charted post-op (dicts of eye, muscle, action,
+    amount_mm); ``inner_deg``, ``outer_deg``: the two rings' eccentricity (deg);
+    ``grid_deg``: the chart's grid step (deg); ``points``: the :class:`HessPoint` of each
+    target (centre, inner ring, outer ring); ``notes``, ending with the published
+    field-of-gaze targets the chart misses, one line each (:func:`hess_target_misses`).
+    """
+
     patient: str
-    charted_eye: str  # the patient's eye (side)
+    charted_eye: str
     fixing_eye: str
     kind: str
     deviation_pd: float
     procedure: str
-    operations: list
+    operations: list[dict]
     inner_deg: float
     outer_deg: float
     grid_deg: float
-    points: list
-    notes: list = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
+    points: list[HessPoint]
+    notes: list[str] = field(default_factory=list)
 
     def has_postop(self) -> bool:
         return bool(self.points) and self.points[0].postop_x_deg is not None
@@ -137,7 +147,7 @@ def hess_chart_for(case: Case, operations=(), *, procedure: str = "none",
         kind=case.kind,
         deviation_pd=case.deviation_pd,
         procedure=procedure,
-        operations=[dataclasses.asdict(op) for op in operations],
+        operations=[op.to_dict() for op in operations],
         inner_deg=float(positions[1].vertical_deg),
         outer_deg=float(positions[9].vertical_deg),
         grid_deg=grid,
@@ -146,7 +156,7 @@ def hess_chart_for(case: Case, operations=(), *, procedure: str = "none",
                "fellow eye fixes; innervation = the patient eye's healthy twin's (Hering)"],
     )
     chart.notes.extend(hess_target_misses(chart))
-    require_finite(chart.to_dict(), "Hess chart")
+    require_finite(chart, "Hess chart")
     return chart
 
 
@@ -230,7 +240,7 @@ def hess_figure(chart: HessChart, stages=None):
             raise InputError(f"unknown chart stage {st!r} (preop, postop)")
         if st == "postop" and not chart.has_postop():
             raise InputError("the chart has no post-operative positions")
-    require_finite(chart.to_dict(), "Hess chart")
+    require_finite(chart, "Hess chart")
     coords = [abs(v) for p in chart.points for st in stages
               for v in (getattr(p, f"{st}_x_deg"), getattr(p, f"{st}_y_deg"))]
     lim = chart.grid_deg * math.ceil((max(coords + [chart.outer_deg]) + chart.grid_deg)

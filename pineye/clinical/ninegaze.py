@@ -9,10 +9,10 @@ measure from :mod:`pineye.surgery.incomitance`.
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, field
 
 from ..checks import require_finite
+from ..records import Record
 from ..model.paths import paths_name
 from ..errors import InputError, SolverError
 from ..solvers.activation import DEFAULT_ALPHA
@@ -26,15 +26,40 @@ from ..surgery.procedures import ProcedurePlan, plan_procedure
 
 
 @dataclass(frozen=True)
-class NineGaze:
-    """The nine-gaze table before and after surgery, with lateral incomitance."""
+class NineGaze(Record):
+    """The nine-gaze table before and after surgery, with lateral incomitance
+    (:func:`nine_gaze`). ``to_dict``/``to_json``: :mod:`pineye.records`.
+
+    Attributes:
+
+    - ``patient``, ``side`` ("right"/"left"), ``kind`` ("exo"/"eso"), ``deviation_pd``: the
+      primary deviation planned for (PD); ``procedure``: the surgery, in words;
+      ``operations``: the operations of the post-op table (dicts of eye, muscle, action,
+      amount_mm); ``fixing_eye``: "fellow" (it fixes each target).
+    - ``lateral_deg``, ``vertical_deg``: the gaze angles of the side and the up/down
+      positions (deg).
+    - ``preop``, ``postop``: the tables, one row per position (a
+      :class:`~pineye.solvers.versions.GazeDeviation`: horizontal and vertical in PD, + = exo and
+      the patient's eye hyper; torsion in deg, + = excyclo); ``postop`` None without
+      operations.
+    - ``incomitance_preop``, ``incomitance_postop``: the lateral
+      :class:`~pineye.surgery.incomitance.Incomitance` of each table (PD).
+    - ``max_innervation_residual_nm``: the largest torque the healthy twin's innervation QP
+      leaves at a target (N·m).
+    - ``notes``; ``pathology`` and ``pathology_detail``: what explains the deviation, in
+      words; ``force_law``, ``objective``, ``paths``: the model's choices.
+    - ``postop_band``: the +-1 SD band of the post-op table over drawn eyes (a
+      :class:`~pineye.surgery.uncertainty.NineGazeBand` as a dict; PD), None unless asked.
+    - ``target_misses``: the published field-of-gaze targets the table misses, one line
+      each, with the evidence that would decide it (:func:`field_target_misses`).
+    """
 
     patient: str
     side: str
     kind: str
     deviation_pd: float
     procedure: str
-    operations: list
+    operations: list[dict]
     fixing_eye: str
     lateral_deg: float
     vertical_deg: float
@@ -43,24 +68,14 @@ class NineGaze:
     incomitance_preop: Incomitance
     incomitance_postop: Incomitance | None
     max_innervation_residual_nm: float
-    notes: list = field(default_factory=list)
-    pathology: str = ""  # what explains the deviation (pineye.surgery.pathology)
+    notes: list[str] = field(default_factory=list)
+    pathology: str = ""
     pathology_detail: str = ""
     force_law: str = ""
-    objective: str = ""  # the activation objective (pineye.model.objective)
-    # +-1 SD band of the post-operative table over drawn eyes (uncertainty.NineGazeBand as
-    # a dict; ``uncertainty=True``), None otherwise
+    objective: str = ""
     postop_band: dict | None = None
-    paths: str = ""  # the muscle paths (pineye.model.paths)
-    # the published field-of-gaze targets this table misses, one line each, with the
-    # evidence that would decide it (field_target_misses); printed under the table
-    target_misses: list = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
+    paths: str = ""
+    target_misses: list[str] = field(default_factory=list)
 
 
 FIXING_EYE_NOTE = ("the fellow eye fixes each target; the table is the deviation of the "
@@ -109,7 +124,7 @@ def nine_gaze_for(case: Case, operations=(), *, procedure: str = "none",
         kind=case.kind,
         deviation_pd=case.deviation_pd,
         procedure=procedure,
-        operations=[dataclasses.asdict(op) for op in operations],
+        operations=[op.to_dict() for op in operations],
         fixing_eye="fellow",
         lateral_deg=float(positions[1].horizontal_deg),
         vertical_deg=float(positions[3].vertical_deg),
@@ -121,7 +136,7 @@ def nine_gaze_for(case: Case, operations=(), *, procedure: str = "none",
         notes=notes,
     )
     result = dataclasses.replace(result, target_misses=field_target_misses(result))
-    require_finite(result.to_dict(), "nine-gaze table", SolverError)
+    require_finite(result, "nine-gaze table", SolverError)
     return result
 
 

@@ -60,7 +60,6 @@ secant; the torque change at R0 is then the clean quantity.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 
@@ -70,6 +69,7 @@ import numpy as np
 
 from ..checks import require_finite
 from ..errors import SolverError
+from ..records import Record
 from ..model.patient import MUSCLES, PULLEYS
 from ..model.insertions import held_at
 from ..model.plant import muscle_torques, orbital_torque
@@ -115,7 +115,7 @@ _sources = jax.jit(_torque_sources)
 
 
 @dataclass(frozen=True)
-class GazeMechanism:
+class GazeMechanism(Record):
     """What the surgery does to the patient's eye at one gaze, its command held."""
 
     position: str
@@ -140,7 +140,7 @@ class GazeMechanism:
 
 
 @dataclass(frozen=True)
-class ComitanceStudy:
+class ComitanceStudy(Record):
     """Pre- and post-operative horizontal deviations (PD, + exo) in primary and lateral gaze
     for both readings of a comitant deviation, and the mechanism at each gaze."""
 
@@ -191,14 +191,10 @@ class ComitanceStudy:
         return {k: {"former": old[k], "construction": old[k] - new[k],
                     "path": new[k] - held[k], "left": held[k]} for k in old}
 
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["drift_pd"] = {k: self.drift_pd(k) for k in self.tables}
-        d["sources_pd"] = self.sources()
-        return d
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
+    def record_items(self) -> dict:
+        """The fields, then ``drift_pd`` and ``sources_pd`` (the derived figures, PD)."""
+        return {**super().record_items(), "drift_pd": {k: self.drift_pd(k) for k in self.tables},
+                "sources_pd": self.sources()}
 
 
 def _eyes(case, operations, reading, geometry):
@@ -314,7 +310,7 @@ def comitance_study(deviation_pd: float = 25.0, kind: str = "exo",
         force_law=patient.law.name, objective=patient.objective.name, paths=patient.paths,
         tone=float(case.tone), tables=tables, offset_kind=offset_kind, mechanism=tuple(rows),
         notes=notes)
-    require_finite(study.to_dict(), "comitance study", SolverError)
+    require_finite(study, "comitance study", SolverError)
     return study
 
 

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.plant import muscle_state, net_torque
+from ..records import to_json_text
 from ..solvers.activation import activations_holding_gaze
 from ..solvers.versions import gaze_axis, listing_rotation
 from . import add_model_arguments
@@ -144,8 +145,6 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> str:
-    import json
-
     from ..solvers.activation import check_tone
     from ..surgery.planning import default_tone, resolve_patient
 
@@ -153,4 +152,4 @@ def main(args) -> str:
                          paths=args.paths)
     tone = default_tone() if args.tone is None else check_tone(args.tone)
     r = plant_checks(pm.patient, tone=tone)
-    return json.dumps(r, indent=2) if args.json else format_plant_checks(r)
+    return to_json_text(r, indent=2) if args.json else format_plant_checks(r)

@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..records import Record
 from ..solvers.activation import (DEFAULT_ALPHA, gaze_qp, qp_matrices,
                                   solve_activation_qp)
 from ..solvers.equilibrium import equilibrium
@@ -186,10 +187,22 @@ batched_fit_comitant = jax.jit(jax.vmap(fit_comitant, in_axes=(0, None, None, 0)
 
 
 @dataclass(frozen=True)
-class BatchPlan:
+class BatchPlan(Record):
     """Per-patient results of :func:`plan_batch` (numpy arrays, leading axis n, SI inside
     but mm/PD where the name says so). Entries whose ``converged`` is False are not plans:
-    use them only to say which patient failed and at which step."""
+    use them only to say which patient failed and at which step. ``to_dict``/``to_json``:
+    :mod:`pineye.records` (arrays as lists, a non-finite entry as null).
+
+    Attributes: ``kind``, ``muscle``; ``deviation_pd`` (n,) PD; ``activations`` (n, 6)
+    healthy primary-gaze activations (order MUSCLES); ``activation_ok``: that QP solved and
+    passed its KKT test; ``qp_iterations``; ``force_ratio`` (n,) the fitted F_max multiple
+    (1.0 comitant); ``pathology_converged``, ``pathology_iterations``; ``recession_mm``
+    (n,) r* (mm of sclera); ``recession_chord_mm`` (n,) the insertion's straight
+    displacement (mm); ``recession_converged`` (converged and not pinned at the search
+    bound), ``recession_iterations``; ``residual_pd`` (n,) the horizontal deviation the
+    exact recession leaves (PD); ``residual_ok``: that equilibrium converged and is stable;
+    ``step_times_s`` (step -> s) and ``wall_time_s`` (s).
+    """
 
     kind: str
     muscle: str

@@ -55,8 +55,6 @@ fitted carrier's F_max).
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -67,6 +65,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
+from ..records import Record
 from ..solvers.result import TOLERANCES, SolverResult
 from .pathology import aligned_command
 from ..solvers.activation import DEFAULT_ALPHA, activation_tangent
@@ -158,7 +157,14 @@ def _command_tangents(abduction_rad, elevation_rad, acts, patient, alpha, tone):
 
 
 @dataclass(frozen=True)
-class PositionResidual:
+class PositionResidual(Record):
+    """One gaze position (``position``) of a :class:`MeasurementFit`: measured
+    (``measured_horizontal_pd``, ``measured_vertical_pd``, ``measured_torsion_deg``),
+    modelled (``model_horizontal_pd``, ``model_vertical_pd``, ``model_torsion_deg``) and
+    residual, model - measured (``residual_horizontal_pd``, ``residual_vertical_pd``,
+    ``residual_torsion_deg``) deviations; horizontal and vertical in PD (+ = exo, + = the
+    charted eye hyper), torsion in deg (+ = excyclo); None where not measured."""
+
     position: str
     measured_horizontal_pd: float
     measured_vertical_pd: float | None
@@ -172,33 +178,59 @@ class PositionResidual:
 
 
 @dataclass(frozen=True)
-class MeasurementFit:
+class MeasurementFit(Record):
+    """The pathology fitted to a measured field of gaze (:func:`fit_measurements`).
+    ``to_dict``/``to_json``: :mod:`pineye.records` (a non-finite condition number, from a
+    singular Hessian, is written as null).
+
+    Attributes:
+
+    - ``patient``; ``kind`` ("exo"/"eso"); ``muscle``: the operated muscle;
+      ``pathology_kind``: "comitant", "overacting" or "paretic"; ``pathology_muscle``: the
+      muscle whose F_max is fitted (None: comitant).
+    - ``parameters``: name -> fitted value, in the unit ``parameter_units`` gives (deg for
+      the comitant offsets, a dimensionless multiple for a force ratio); ``parameter_sd``:
+      name -> 1 SD in that unit (None when not estimable); ``fixed_parameters``: name -> the
+      value it was held at (not identified by the data).
+    - ``n_values``: measured values fitted; ``n_parameters``: parameters fitted;
+      ``rms_residual``: the RMS of model - measured (PD; deg for torsion);
+      ``condition_number``: of the scaled Gauss-Newton Hessian (dimensionless; module
+      docstring); ``min_sensitivity_pd``: the smallest sqrt((H_s)_jj), PD per typical step;
+      ``identifiable`` and ``identifiability``: the decision, as a flag and in words.
+    - ``converged``, ``iterations`` and ``status`` (a :class:`~pineye.errors.Status` name):
+      how the Gauss-Newton iteration ended.
+    - ``residuals``: one :class:`PositionResidual` per distance position;
+      ``near_not_fitted``: the near positions given (not fitted by the static model);
+      ``lateral_deg``, ``vertical_deg``: the gaze angles of the field (deg).
+    - ``recession_mm``: r* planned on the fitted pathology (mm of sclera; None if none);
+      ``notes``; ``wall_time_s`` (s).
+    """
+
     patient: str
-    kind: str  # "exo" / "eso"
-    muscle: str  # the operated muscle
-    pathology_kind: str  # comitant | overacting | paretic
-    pathology_muscle: str | None  # the muscle whose F_max is fitted (None: comitant)
-    parameters: dict  # name -> fitted value, in its unit
-    parameter_sd: dict  # name -> 1 SD in its unit (None when not estimable)
-    parameter_units: dict  # name -> unit
-    fixed_parameters: dict  # name -> the value it was fixed at (not identified by the data)
+    kind: str
+    muscle: str
+    pathology_kind: str
+    pathology_muscle: str | None
+    parameters: dict[str, float]
+    parameter_sd: dict[str, float | None]
+    parameter_units: dict[str, str]
+    fixed_parameters: dict[str, float]
     n_values: int
     n_parameters: int
-    rms_residual: float  # PD (degrees for torsion)
-    condition_number: float  # of the scaled Gauss-Newton Hessian (module docstring)
-    min_sensitivity_pd: float  # smallest sqrt((H_s)_jj): PD per typical step
+    rms_residual: float
+    condition_number: float
+    min_sensitivity_pd: float
     identifiable: bool
-    identifiability: str  # the decision, in words
+    identifiability: str
     converged: bool
     iterations: int
-    residuals: list
+    residuals: list[PositionResidual]
     near_not_fitted: list
     lateral_deg: float
     vertical_deg: float
-    recession_mm: float | None  # r* planned on the fitted pathology (primary gaze torque)
-    notes: list
+    recession_mm: float | None
+    notes: list[str]
     wall_time_s: float = 0.0
-    #: how the Gauss-Newton iteration ended: a :class:`~pineye.errors.Status` name
     status: str = "CONVERGED"
 
     def solver_result(self) -> SolverResult:
@@ -206,12 +238,6 @@ class MeasurementFit:
         units of ``parameter_units``), residual = the RMS residual (PD)."""
         return SolverResult(dict(self.parameters), int(Status[self.status]), self.iterations,
                             self.rms_residual)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
 
 
 def identifiability(Jw, steps):
@@ -457,17 +483,17 @@ def fit_measurements(measurements, kind: str = "exo", *, pathology: str = DEFAUL
 
 
 @dataclass(frozen=True)
-class MeasuredPlan:
-    """A plan for the pathology fitted to a measured field: the fit and the plan."""
+class MeasuredPlan(Record):
+    """A plan for the pathology fitted to a measured field (:func:`plan_measured`):
+    ``fit``, the :class:`MeasurementFit`, and ``plan``, the
+    :class:`~pineye.surgery.planning.Plan` on it (its ``deviation_pd`` is the measured
+    primary one). ``to_dict``: the plan's fields and ``measurement_fit``, the fit's."""
 
     fit: MeasurementFit
     plan: object  # pineye.surgery.planning.Plan
 
-    def to_dict(self) -> dict:
-        return {**self.plan.to_dict(), "measurement_fit": self.fit.to_dict()}
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
+    def record_items(self) -> dict:
+        return {**self.plan.record_items(), "measurement_fit": self.fit}
 
 
 def plan_measured(measurements, kind: str = "exo", *, pathology: str = DEFAULT_PATHOLOGY,

@@ -6,12 +6,12 @@ The threshold and the definitions live in data/clinical_criteria.json, each with
 from __future__ import annotations
 
 import json
-import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 
 from ..errors import InputError
+from ..records import Record
 from ..solvers.versions import DEFAULT_LATERAL_DEG, InnervationCache, gaze_table, lateral_positions, version_angles
 from .cases import Case, eyes_in_version
 
@@ -28,14 +28,18 @@ def incomitance_threshold_pd() -> float:
 
 
 @dataclass(frozen=True)
-class Incomitance:
-    """Lateral incomitance of the horizontal deviation (PD, + = exo).
+class Incomitance(Record):
+    """Lateral incomitance of the horizontal deviation (PD, + = exo), measured at
+    ``lateral_deg`` (deg) of side gaze from the horizontal deviations ``primary_pd``,
+    ``right_gaze_pd`` and ``left_gaze_pd`` of the table.
 
     ``right_minus_left_pd`` = H(right gaze) - H(left gaze): the definition this package
     flags (|.| > threshold). ``abduction_minus_adduction_pd`` is the same difference in the
     charted eye's terms (equal for a right eye, opposite for a left). ``primary_vs_lateral_pd``
     = the larger |H(lateral) - H(primary)| of the two lateral gazes (Lekskul 2021's
-    definition), flagged separately.
+    definition), flagged separately. ``threshold_pd``: the clinical threshold
+    (data/clinical_criteria.json); ``flagged``: |right_minus_left_pd| > threshold;
+    ``flagged_primary_vs_lateral``: primary_vs_lateral_pd > threshold.
     """
 
     lateral_deg: float
@@ -85,8 +89,15 @@ def lateral_incomitance(table, side: str = "right", lateral_deg: float | None = 
 
 
 @dataclass(frozen=True)
-class IncomitanceReport:
-    """Lateral incomitance before and after a plan's surgery (the rounded amounts)."""
+class IncomitanceReport(Record):
+    """Lateral incomitance before and after a plan's surgery (the rounded amounts;
+    :func:`pineye.incomitance_report`). ``to_dict``/``to_json``: :mod:`pineye.records`.
+
+    Attributes: ``procedure``: the surgery, in words; ``preop``, ``postop``: the
+    :class:`Incomitance` before and after it (PD; ``postop`` None without operations);
+    ``definition`` and ``source``: the measure flagged and its published source
+    (data/clinical_criteria.json).
+    """
 
     procedure: str
     preop: Incomitance
@@ -101,12 +112,6 @@ class IncomitanceReport:
         return text
 
     __str__ = summary
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
 
 
 def incomitance_for(case: Case, operations=(), procedure: str = "none",

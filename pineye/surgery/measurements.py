@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError
+from ..records import Record
 
 POSITIONS = ("primary", "right", "left", "up", "down", "up-right", "up-left", "down-right",
              "down-left")
@@ -45,7 +46,12 @@ DEFAULT_GAZE_DEG = 25.0
 
 
 @dataclass(frozen=True)
-class Measurement:
+class Measurement(Record):
+    """One measured gaze position: ``position`` (one of POSITIONS), ``horizontal_pd`` (PD,
+    + = exo), ``vertical_pd`` (PD, + = the charted eye hyper; None = not measured, not
+    fitted), ``torsion_deg`` (deg, + = excyclo; None = not measured), ``near`` (a near
+    measurement: kept, not fitted by the static model)."""
+
     position: str
     horizontal_pd: float  # + = exo
     vertical_pd: float | None  # + = charted eye hyper; None = not measured (not fitted)
@@ -54,7 +60,13 @@ class Measurement:
 
 
 @dataclass(frozen=True)
-class Measurements:
+class Measurements(Record):
+    """A measured field of gaze (:func:`read_measurements`): ``rows``, the
+    :class:`Measurement` of each position, primary first; ``lateral_deg``, ``vertical_deg``:
+    the gaze angles the side and up/down positions were measured at (deg); ``source``: the
+    file read, or "given". ``to_dict``: ``lateral_deg``, ``vertical_deg``, ``source`` and
+    ``measurements`` (the rows)."""
+
     rows: tuple  # Measurement, primary first
     lateral_deg: float = DEFAULT_GAZE_DEG
     vertical_deg: float = DEFAULT_GAZE_DEG
@@ -69,9 +81,9 @@ class Measurements:
         """The distance measurements (the ones the static model fits)."""
         return tuple(r for r in self.rows if not r.near)
 
-    def to_dict(self) -> dict:
+    def record_items(self) -> dict:
         return {"lateral_deg": self.lateral_deg, "vertical_deg": self.vertical_deg,
-                "source": self.source, "measurements": [r.__dict__ for r in self.rows]}
+                "source": self.source, "measurements": self.rows}
 
 
 def _number(value, what: str, limit: float, optional: bool = False):

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from ..datafiles import bundled_rows
 from ..errors import InputError
+from ..records import Record
 from ..model.patient import MUSCLES, Patient
 from ..units import MM
 from .kernels import jit_recessed, jit_resected
@@ -37,9 +38,10 @@ def on_grid(value_mm: float, cap_mm: float) -> float:
 
 
 @dataclass(frozen=True)
-class Operation:
-    """One operated muscle: ``eye`` "patient" or "fellow", ``action`` "recession" or
-    "resection", ``amount_mm`` of sclera (recession) or of muscle-tendon (resection)."""
+class Operation(Record):
+    """One operated muscle: ``eye`` "patient" or "fellow", ``muscle`` (one of MUSCLES),
+    ``action`` "recession" or "resection", ``amount_mm`` of sclera (recession) or of
+    muscle-tendon (resection)."""
 
     eye: str
     muscle: str

@@ -41,6 +41,7 @@ from .recession import RECESSION_SEARCH_RANGE_M, read_recession_fit
 from ..units import MM, pd_from_rad
 from ..errors import InputError, NoSolutionError, Status
 from ..options import ModelOptions, model_options
+from ..records import Record
 from ..checks import choice, number, optional_number, text, user_path
 
 KINDS = {"exo": "LR", "eso": "MR"}
@@ -59,9 +60,13 @@ _PRIMARY = np.eye(3)
 
 
 @dataclass(frozen=True)
-class Deviation:
+class Deviation(Record):
     """A gaze deviation in clinical units: + horizontal = exo (abducted), + vertical = hyper
-    (elevated), + torsion = excyclo (extorted)."""
+    (elevated), + torsion = excyclo (extorted).
+
+    Attributes: ``horizontal_pd`` (prism dioptres, 100 tan of the angle), ``vertical_pd``
+    (PD), ``torsion_deg`` (degrees).
+    """
 
     horizontal_pd: float
     vertical_pd: float
@@ -74,21 +79,62 @@ class Deviation:
 
 
 @dataclass(frozen=True)
-class StepInfo:
+class StepInfo(Record):
+    """One step of a plan: its solver's ``iterations`` and its ``wall_time_s`` (s; None
+    where the step ran inside one compiled program, whose time is the program's)."""
+
     iterations: int
-    wall_time_s: float
+    wall_time_s: float | None
 
 
 @dataclass(frozen=True)
-class Plan:
+class Plan(Record):
+    """A one-muscle recession plan (:func:`plan`, :func:`pineye.plan_measured`): the eye, the
+    pathology that explains its deviation, the recession that corrects it, and what it
+    leaves. Clinical units (mm of sclera, PD, deg) as the names say; forces in N, torques in
+    N·m. ``to_dict``/``to_json``: :mod:`pineye.records`.
+
+    Attributes:
+
+    - ``patient``: the patient file (path) or the bundled eye's name; ``side``: "right" or
+      "left"; ``kind``: "exo" or "eso"; ``muscle``: the recessed muscle (LR for exo, MR for
+      eso); ``deviation_pd``: the primary-gaze deviation planned for (PD, > 0);
+      ``pulleys``: "active" or "fixed".
+    - ``healthy_activations``: muscle -> activation in [0, 1] holding primary gaze in the
+      healthy eye (order MUSCLES); ``activation_residual_torque_nm``: the torque that QP
+      leaves (3 components, N·m); ``activation_kkt_residual``: its KKT residual
+      (dimensionless); ``qp_solver``, ``alpha`` (QP regularisation, dimensionless), ``tone``
+      (planning tone, activation) and ``tone_source`` (where the tone came from).
+    - ``force_ratio``: the fitted multiple of ``pathology_muscle``'s nominal F_max (1.0 for
+      a comitant pathology); ``fitted_f_max_n``: that muscle's F_max after the fit (N).
+    - ``recession_mm``: the exact recession r* zeroing the primary-gaze deviation (mm of
+      sclera, along the globe); ``recession_chord_mm``: the straight distance the insertion
+      moves (mm); ``rounded_recession_mm``: r* on the 0.5 mm surgical grid, within the cap
+      (mm); ``residual`` and ``rounded_residual``: the :class:`Deviation` the exact and the
+      rounded recession leave; ``cap_mm``: the safety cap (mm); ``exceeds_cap``: r* >
+      cap; ``residual_at_cap``: the deviation left at the cap (None within it);
+      ``advice``: the plan in one sentence.
+    - ``steps``: step name -> {"iterations", "wall_time_s"} (:class:`StepInfo`; s);
+      ``wall_time_s``: the whole plan (s).
+    - ``pathology``: "comitant", "overacting" or "paretic"
+      (:mod:`pineye.surgery.pathology`); ``pathology_muscle``: the muscle whose F_max is
+      scaled (None: comitant); ``innervation_offset_deg`` and
+      ``innervation_vertical_offset_deg``: the comitant command's abduction (exo +) and
+      elevation (hyper +) offsets (deg; 0 otherwise; the vertical one is fitted only from a
+      measured field); ``patient_activations``: muscle -> the command the patient's eye
+      receives in primary gaze once aligned (activation).
+    - ``force_law``, ``objective``, ``paths``: the model's muscle force law, activation
+      objective and muscle paths (:mod:`pineye.model.forcelaw`, ``objective``, ``paths``).
+    """
+
     patient: str
     side: str
     kind: str
     muscle: str
     deviation_pd: float
     pulleys: str
-    healthy_activations: dict
-    activation_residual_torque_nm: list
+    healthy_activations: dict[str, float]
+    activation_residual_torque_nm: list[float]
     activation_kkt_residual: float
     qp_solver: str
     alpha: float
@@ -105,32 +151,33 @@ class Plan:
     exceeds_cap: bool
     residual_at_cap: Deviation | None
     advice: str
-    steps: dict = field(default_factory=dict)
+    steps: dict[str, dict] = field(default_factory=dict)
     wall_time_s: float = 0.0
-    # The pathology (pineye.surgery.pathology): "comitant" (innervational: the command of
-    # gaze + innervation_offset_deg), "overacting" or "paretic" (pathology_muscle's F_max x
-    # force_ratio); the command the patient's eye receives in primary gaze; the force law;
-    # the muscle paths (pineye.model.paths: straight or wrapped).
     pathology: str = DEFAULT_PATHOLOGY
     pathology_muscle: str | None = None
     innervation_offset_deg: float = 0.0
-    patient_activations: dict = field(default_factory=dict)
+    patient_activations: dict[str, float] = field(default_factory=dict)
     force_law: str = ""
-    # comitant: the command's elevation offset (hyper +), fitted from a measured field
-    # (pineye.surgery.fit); 0 for a plan from one horizontal measurement.
     innervation_vertical_offset_deg: float = 0.0
-    objective: str = ""  # the activation objective (pineye.model.objective)
-    paths: str = ""  # the muscle paths (pineye.model.paths)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
+    objective: str = ""
+    paths: str = ""
 
 
 @dataclass(frozen=True)
-class Simulation:
+class Simulation(Record):
+    """What a given recession leaves (:func:`simulate`) in the eye whose pathology explains
+    ``deviation_pd``. ``to_dict``/``to_json``: :mod:`pineye.records`.
+
+    Attributes: ``patient``, ``kind``, ``muscle`` (as in :class:`Plan`); ``deviation_pd``:
+    the measured primary deviation (PD); ``recession_mm``: the recession simulated (mm of
+    sclera); ``recession_chord_mm``: the insertion's straight displacement (mm);
+    ``force_ratio``: the fitted F_max multiple (1.0 comitant); ``before`` and ``after``: the
+    primary-gaze :class:`Deviation` of the unoperated and the operated eye; ``cap_mm``: the
+    safety cap (mm); ``exceeds_cap``: always False (a recession beyond the cap is refused);
+    ``pathology``, ``pathology_muscle``, ``innervation_offset_deg`` (deg, exo +),
+    ``force_law``, ``objective``, ``paths``: as in :class:`Plan`.
+    """
+
     patient: str
     kind: str
     muscle: str
@@ -148,12 +195,6 @@ class Simulation:
     force_law: str = ""
     objective: str = ""
     paths: str = ""
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -544,9 +585,8 @@ def plan_reference(pm: PatientModel, muscle: str, kind: str, deviation_pd: float
     t1 = time.perf_counter()
     path = explain_deviation(pm, act.activations, muscle, kind, deviation_pd, pathology,
                              alpha=alpha, tone=tone, solver=solver)
-    steps = {"activation": dataclasses.asdict(StepInfo(int(act.iterations or 0), t1 - t0)),
-             "pathology": dataclasses.asdict(StepInfo(path.iterations,
-                                                      time.perf_counter() - t1))}
+    steps = {"activation": StepInfo(int(act.iterations or 0), t1 - t0).to_dict(),
+             "pathology": StepInfo(path.iterations, time.perf_counter() - t1).to_dict()}
     return plan_for_pathology(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
                               tone=tone, tone_source=tone_source, steps=steps, t_start=t_start)
 
@@ -700,8 +740,8 @@ def plan_for_pathology(pm: PatientModel, act, path: PathologyModel, muscle: str,
     at_cap = capped if exceeds else None
     t4 = time.perf_counter()
     steps = {**steps,
-             "recession": dataclasses.asdict(StepInfo(int(rec.iterations), t3 - t2)),
-             "simulation": dataclasses.asdict(StepInfo(3, t4 - t3))}
+             "recession": StepInfo(int(rec.iterations), t3 - t2).to_dict(),
+             "simulation": StepInfo(3, t4 - t3).to_dict()}
     return _assemble_plan(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
                           tone=tone, tone_source=tone_source, steps=steps, t_start=t_start,
                           r_mm=r_mm, chord_mm=chord_mm, rounded=rounded, residual=residual,

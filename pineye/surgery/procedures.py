@@ -37,7 +37,6 @@ data/resection_caps.csv (MR 6 mm; Parks' method, Saleem 2013); both overridable.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -46,6 +45,7 @@ from functools import lru_cache
 import jax
 import jax.numpy as jnp
 
+from ..records import NOT_RECORDED, Record
 from ..solvers.activation import DEFAULT_ALPHA
 from ..solvers.versions import DEFAULT_LATERAL_DEG, gaze_table, lateral_positions, version_angles
 from .cases import Case, EyeCase, case_from_plan, eyes_in_version, fit_eye, patient_label, unilateral_case
@@ -80,10 +80,12 @@ ANTAGONIST = {"LR": "MR", "MR": "LR"}
 
 
 @dataclass(frozen=True)
-class MuscleDose:
-    """One operated muscle of a plan (mm). ``exact_mm`` is what the model solves for,
-    ``rounded_mm`` the 0.5 mm grid amount (never beyond the cap) that the post-operative
-    outputs use; ``chord_mm`` is the caliper chord of a recession (None for a resection)."""
+class MuscleDose(Record):
+    """One operated muscle of a plan (mm): ``eye`` ("patient" or "fellow") and its ``side``
+    ("right"/"left"), ``muscle``, ``action`` ("recession" or "resection"). ``exact_mm`` is
+    what the model solves for, ``rounded_mm`` the 0.5 mm grid amount (never beyond the cap)
+    that the post-operative outputs use; ``chord_mm`` is the caliper chord of a recession
+    (None for a resection); ``cap_mm``: the safety cap; ``exceeds_cap``: exact_mm > cap."""
 
     eye: str
     side: str
@@ -97,7 +99,7 @@ class MuscleDose:
 
 
 @dataclass(frozen=True)
-class SplitCandidate:
+class SplitCandidate(Record):
     """One recess-resect pair on the search grid (mm; PD at the exact recession)."""
 
     resection_mm: float
@@ -109,10 +111,12 @@ class SplitCandidate:
 
 
 @dataclass(frozen=True)
-class EyeShare:
-    """How one eye's pathology explains its share of the deviation (PD): comitant, the
-    command of gaze + ``offset_deg`` of abduction; otherwise ``pathology_muscle``'s F_max
-    times ``force_ratio`` (overacting: the operated ``muscle``; paretic: its antagonist)."""
+class EyeShare(Record):
+    """How one eye's pathology explains its share of the deviation: ``role`` ("patient" or
+    "fellow"), ``patient`` and ``side`` of that eye, ``share_pd`` (PD) the part of the
+    deviation it carries; ``pathology`` comitant: the command of gaze + ``offset_deg`` (deg)
+    of abduction; otherwise ``pathology_muscle``'s F_max times ``force_ratio``
+    (dimensionless; overacting: the operated ``muscle``; paretic: its antagonist)."""
 
     role: str
     patient: str
@@ -133,11 +137,26 @@ class EyeShare:
 
 
 @dataclass(frozen=True)
-class ProcedurePlan:
-    """A plan for one procedure: doses, the deviation they leave, caps, lateral incomitance.
+class ProcedurePlan(Record):
+    """A plan for one procedure (:func:`plan_procedure`): doses, the deviation they leave,
+    caps, lateral incomitance. ``to_dict``/``to_json``: :mod:`pineye.records` (without
+    ``case``, the in-memory eyes kept for the clinical outputs).
 
-    ``residual`` is the primary-gaze relative deviation at the exact doses, ``rounded_residual``
-    at the 0.5 mm grid doses (what the post-operative tables use).
+    Attributes: ``procedure`` ("unilateral", "bilateral", "recess-resect") and
+    ``description`` (in words); ``patient``, ``side``, ``kind``, ``deviation_pd`` (PD),
+    ``pulleys``, ``alpha`` (dimensionless), ``tone`` (activation): as in
+    :class:`~pineye.surgery.planning.Plan`; ``eyes``: one :class:`EyeShare` per operated
+    eye (its share of the deviation, PD, and its pathology); ``doses``: one
+    :class:`MuscleDose` per operated muscle (exact and 0.5 mm grid amounts, chord and cap,
+    mm); ``residual``: the primary-gaze relative
+    :class:`~pineye.surgery.planning.Deviation` at the exact doses; ``rounded_residual``:
+    at the grid doses (what the post-operative tables use); ``within_caps``: every dose
+    within its cap; ``residual_at_caps``: the deviation left at the caps (None within
+    them); ``criterion``: how a recess-resect pair was chosen (None otherwise);
+    ``candidates``: the :class:`SplitCandidate` pairs searched; ``incomitance``: the
+    :class:`~pineye.surgery.incomitance.IncomitanceReport` of the grid doses;
+    ``advice``; ``assumptions``; ``wall_time_s`` (s); ``force_law``, ``paths``,
+    ``objective``, ``pathology``: the model's choices.
     """
 
     procedure: str
@@ -161,7 +180,8 @@ class ProcedurePlan:
     advice: str
     assumptions: list
     wall_time_s: float = 0.0
-    case: Case | None = field(default=None, repr=False, compare=False)
+    case: Case | None = field(default=None, repr=False, compare=False,
+                              metadata=NOT_RECORDED)
     force_law: str = ""  # the muscle force law (pineye.model.forcelaw)
     paths: str = ""  # the muscle paths (pineye.model.paths)
     objective: str = ""  # the activation objective (pineye.model.objective)
@@ -170,22 +190,6 @@ class ProcedurePlan:
     def operations_performed(self) -> tuple[Operation, ...]:
         """The rounded (0.5 mm grid, capped) operations the post-operative outputs use."""
         return tuple(Operation(d.eye, d.muscle, d.action, d.rounded_mm) for d in self.doses)
-
-    def to_dict(self) -> dict:
-        out = {}
-        for f in dataclasses.fields(self):
-            if f.name == "case":
-                continue
-            v = getattr(self, f.name)
-            if dataclasses.is_dataclass(v):
-                v = dataclasses.asdict(v)
-            elif isinstance(v, list):
-                v = [dataclasses.asdict(x) if dataclasses.is_dataclass(x) else x for x in v]
-            out[f.name] = v
-        return out
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -239,7 +243,7 @@ def _result(procedure, description, case, pm, pulleys, eyes, doses, residual, ro
         force_law=force_law_name(pm.patient), paths=paths_name(pm.patient),
         objective=objective_name(pm.patient), pathology=case.patient_eye.pathology,
     )
-    require_finite(result.to_dict(), f"{procedure} plan")
+    require_finite(result, f"{procedure} plan")
     return result
 
 

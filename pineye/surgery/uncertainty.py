@@ -64,8 +64,6 @@ is the implicit one, so no loop is differentiated.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -75,6 +73,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
+from ..records import Record
 from ..model.innervation import composed_command
 from ..model.patient import MUSCLES
 from ..model.rotations import fick_from_rotation
@@ -268,7 +267,7 @@ _batched_gazes_own_position = jax.jit(jax.vmap(
 
 
 @dataclass(frozen=True)
-class DoseOutcome:
+class DoseOutcome(Record):
     """One candidate dose: the post-operative primary deviation over the draws (PD, + = exo)."""
 
     recession_mm: float
@@ -286,14 +285,33 @@ class DoseOutcome:
 
 
 @dataclass(frozen=True)
-class GradientTerm:
+class GradientTerm(Record):
     parameter: str
     sd: float  # SI (fraction or m)
     derivative_mm: float  # dr*/dtheta * 1 SD (mm per SD)
 
 
 @dataclass(frozen=True)
-class DoseUncertainty:
+class DoseUncertainty(Record):
+    """How certain a plan's dose is (:func:`dose_uncertainty`): the nominal eye's plan and
+    the outcome of each candidate dose over eyes drawn from the parameters' distributions,
+    each refitted to the measured deviation. ``to_dict``/``to_json``: :mod:`pineye.records`
+    (a statistic over no valid draw is NaN in memory and null in JSON).
+
+    Attributes: ``patient``, ``kind``, ``muscle``, ``deviation_pd`` (PD), ``cap_mm`` (mm);
+    ``distribution``: how the parameters are drawn; ``draws``, ``seed``, ``n_valid`` (draws
+    with a plan) and ``dropped`` (reason -> count); ``nominal_recession_mm``: r* of the
+    nominal eye (mm, exact); ``nominal_option_mm``: on the 0.5 mm grid; ``best_option_mm``
+    and ``best_differs``: the candidate dose with the most draws within 10 PD (then 5 PD),
+    and whether it differs from the nominal option; ``options``: one :class:`DoseOutcome` per candidate
+    dose (PD over the draws); ``recession_mean_sampled_mm``, ``recession_sd_sampled_mm``:
+    r* over the draws (mm); ``recession_sd_gradient_mm``: its first-order SD from the
+    gradient (mm); ``gradient``: the :class:`GradientTerm` of each parameter;
+    ``wall_time_s`` and ``step_times_s`` (s); ``procedure``, ``pathology``,
+    ``pathology_detail``, ``resection_mm`` (mm; recess-resect's split): what the options
+    are.
+    """
+
     patient: str
     kind: str
     muscle: str
@@ -330,12 +348,6 @@ class DoseUncertainty:
                 return o
         raise InputError(f"{recession_mm:g} mm is not one of the candidate doses "
                          f"({', '.join(f'{o.recession_mm:g}' for o in self.options)})")
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
 
 
 # ----------------------------------------------------------------------------- public API
@@ -688,7 +700,7 @@ class GazeBand:
 
 
 @dataclass(frozen=True)
-class NineGazeBand:
+class NineGazeBand(Record):
     """The nine-gaze table's +-1 SD band: the same drawn eyes as :func:`dose_uncertainty`
     (draws, seed), each with its pathology refitted, operated by the plan's doses."""
 
@@ -702,9 +714,6 @@ class NineGazeBand:
     dropped: dict
     distribution: str
     rows: list
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 # The mirror image of each nine-gaze position (right <-> left): where the fellow eye, the

@@ -14,7 +14,6 @@ import argparse
 import base64
 import hashlib
 import io
-import json
 import math
 import threading
 import time
@@ -26,6 +25,7 @@ import numpy as np
 
 # --- the library (today's module layout; issue 10 moves these: fix the imports here only)
 from ..checks import require_finite
+from ..records import to_json_text
 from ..cli import clinical as _cli_clinical
 from ..cli import decide as _cli_decide
 from ..cli import run as _cli
@@ -457,6 +457,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
                      "of the nine-position table.")
     if req.procedure == "unilateral":
         p, report, plan_json, text = _plan_unilateral(req, pm)
+        planned = p
         ops = (Operation("patient", p.muscle, "recession",
                                      float(p.rounded_recession_mm)),)
         case = case_from_plan(p, pm)
@@ -477,7 +478,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
                                        cap_mm=req.cap_mm, lateral_deg=DEFAULT_LATERAL_DEG,
                                        **req.model_kwargs(),
                                        **{k: v for k, v in extra.items() if v is not None})
-        plan_json = r.to_dict()
+        plan_json, planned = r.to_dict(), r
         text = _procedures.format_procedure_plan(r)
         ops, case, description = r.operations_performed(), r.case, r.description
         doses = [(f"{d.muscle} {d.action} ({d.eye} eye, {d.side})", d.rounded_mm, d.exact_mm,
@@ -520,7 +521,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         notes.append(UNCERTAINTY_TWO_MUSCLE)
     else:
         notes.append(UNCERTAINTY_NOTICE)
-    require_finite(plan_json, "plan")
+    require_finite(planned, "plan")  # in memory: to_dict writes a non-finite number as null
     keys = list(t)
     timings = {k: (t[k] - t[prev]) * 1e3 for prev, k in zip(keys, keys[1:])}
     return PlanResult(request=req, patient=patient_label(pm), side=pm.side,
@@ -537,7 +538,7 @@ def plan_from_form(form, upload=None, clinical: bool = True) -> PlanResult:
 
 def plan_json_text(result: PlanResult) -> str:
     """The plan as ``pineye plan --json`` prints it."""
-    return json.dumps(result.plan_json, indent=2)
+    return to_json_text(result.plan_json, indent=2)
 
 
 # ----------------------------------------------------------------------------- figures
