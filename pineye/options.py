@@ -96,12 +96,18 @@ class ModelOptions:
 #: The defaults, as one object.
 DEFAULT_OPTIONS = ModelOptions()
 FIELDS = tuple(f.name for f in dataclasses.fields(ModelOptions))
+#: The fields whose default is None (None given for one keeps the option's value).
+OPTIONAL = frozenset(f.name for f in dataclasses.fields(ModelOptions) if f.default is None)
 
 
 def model_options(options: ModelOptions | None = None, **keywords) -> ModelOptions:
     """The options of a call: ``options`` (default :data:`DEFAULT_OPTIONS`) with the
-    keywords given (the functions' older per-option keywords; None keeps the option's
-    value). An unknown keyword is an InputError naming the valid ones."""
+    keywords given (the functions' older per-option keywords), validated by
+    :class:`ModelOptions`. None keeps the option's value for the fields whose default is
+    None (``force_law``, ``objective``, ``paths``, ``tone``, ``calibration``: "the model's
+    own" / "the shipped calibration"); for the others (``pulleys``, ``pathology``,
+    ``alpha``, ``solver``) None is not a value, and is refused by the field's check. An
+    unknown keyword is an InputError naming the valid ones."""
     if options is not None and not isinstance(options, ModelOptions):
         raise InputError(f"options must be a ModelOptions, got {type(options).__name__}")
     unknown = sorted(set(keywords) - set(FIELDS))
@@ -109,7 +115,17 @@ def model_options(options: ModelOptions | None = None, **keywords) -> ModelOptio
         raise InputError(f"unknown option(s) {', '.join(unknown)}; the options are "
                          f"{', '.join(FIELDS)}")
     base = DEFAULT_OPTIONS if options is None else options
-    changes = {k: v for k, v in keywords.items() if v is not None}
+    changes = {k: v for k, v in keywords.items() if v is not None or k not in OPTIONAL}
     return base.replace(**changes) if changes else base
 
-__all__ = ["ModelOptions", "DEFAULT_OPTIONS", "model_options"]
+
+def split_options(options: ModelOptions | None, keywords: dict) -> tuple[ModelOptions, dict]:
+    """(the :class:`ModelOptions` of a call, its other keywords): the keywords named as
+    option fields are taken out of ``keywords`` and applied to ``options``
+    (:func:`model_options`); the rest (a function's own keywords) are returned as given."""
+    own = {k: v for k, v in keywords.items() if k in FIELDS}
+    rest = {k: v for k, v in keywords.items() if k not in FIELDS}
+    return model_options(options, **own), rest
+
+
+__all__ = ["ModelOptions", "DEFAULT_OPTIONS", "model_options", "split_options"]

@@ -8,7 +8,7 @@ import argparse
 from pathlib import Path
 
 from ..records import to_json_text
-from .common import add_pathology_flags, format_plan, format_simulation
+from .common import add_pathology_flags, format_plan, format_simulation, options_from_args
 from ..errors import InputError
 
 
@@ -60,17 +60,10 @@ def _procedure_flags(parser: argparse.ArgumentParser, default: str | None = "uni
 
 
 def _common_kwargs(args) -> dict:
-    """The keywords every plan-like call takes from the deviation flags (the calibration
-    file's tone, when one is given)."""
-    from ..surgery.planning import read_calibration
-
-    tone = None if args.calibration is None else read_calibration(args.calibration)[0]
+    """The keywords every plan-like call takes from the deviation flags: the muscle, the
+    patient, the cap and the model's options (one ModelOptions, :func:`options_from_args`)."""
     return dict(muscle=args.muscle, patient=args.patient, cap_mm=args.cap,
-                pulleys=args.pulleys, tone=tone,
-                pathology=getattr(args, "pathology", "comitant"),
-                force_law=getattr(args, "force_law", None),
-                objective=getattr(args, "objective", None),
-                paths=getattr(args, "paths", None))
+                options=options_from_args(args))
 
 
 def _procedure_kwargs(args) -> dict:
@@ -241,13 +234,8 @@ def cmd_procedure(args) -> str:
 def cmd_simulate(args) -> str:
     from ..surgery.planning import simulate
 
-    from ..options import ModelOptions
-
     s = simulate(args.recession, args.deviation, args.kind, muscle=args.muscle,
-                 patient=args.patient, cap_mm=args.cap,
-                 options=ModelOptions.from_mapping(
-                     {k: getattr(args, k, None) for k in ("pulleys", "calibration", "pathology",
-                                                         "force_law", "objective", "paths")}))
+                 patient=args.patient, cap_mm=args.cap, options=options_from_args(args))
     return s.to_json(indent=2) if args.json else format_simulation(s)
 
 
@@ -326,12 +314,8 @@ def plan_command(args) -> str:
 
     p = measured_plan(args)  # the plan for the pathology fitted to --measurements, if given
     if p is None:
-        from ..options import ModelOptions
-
         p = plan(args.deviation, args.kind, muscle=args.muscle, patient=args.patient,
-                 cap_mm=args.cap, options=ModelOptions.from_mapping(
-                     {k: getattr(args, k, None) for k in ("pulleys", "calibration", "pathology",
-                                                         "force_law", "objective", "paths")}))
+                 cap_mm=args.cap, options=options_from_args(args))
     _, d, text = unilateral_outputs(p, lateral_deg=lateral)
 
     extra_json, extra_text = decision_outputs(args, p)

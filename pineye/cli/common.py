@@ -10,7 +10,17 @@ EXIT_OK = 0
 EXIT_BAD_INPUT = 2  # bad input (an InputError, or argparse's own usage errors)
 EXIT_NO_SOLUTION = 3  # the model has no answer (a NoSolutionError)
 
+#: The model-option flags of the plan-like commands (their dests are ModelOptions fields).
+MODEL_OPTION_FLAGS = ("pulleys", "calibration", "pathology", "force_law", "objective", "paths")
 
+
+def options_from_args(args):
+    """The :class:`~pineye.options.ModelOptions` of a plan-like command's flags
+    (``MODEL_OPTION_FLAGS``; a flag the command lacks keeps the option's default), validated
+    once: every plan-like command passes it as ``options=``."""
+    from ..options import ModelOptions
+
+    return ModelOptions.from_mapping({k: getattr(args, k, None) for k in MODEL_OPTION_FLAGS})
 
 
 # ----------------------------------------------------------------------------- formatting

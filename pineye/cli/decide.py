@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import output_file
+from .common import options_from_args, output_file
 
 from ..errors import InputError
 
@@ -88,12 +88,8 @@ def measured_plan(args):
         return None
     from ..surgery.fit import plan_measured
 
-    mp = plan_measured(m, args.kind, pathology=getattr(args, "pathology", "comitant"),
-                       muscle=args.muscle, patient=args.patient, cap_mm=args.cap,
-                       pulleys=args.pulleys, calibration=args.calibration,
-                       force_law=getattr(args, "force_law", None),
-                       objective=getattr(args, "objective", None),
-                       paths=getattr(args, "paths", None))
+    mp = plan_measured(m, args.kind, muscle=args.muscle, patient=args.patient,
+                       cap_mm=args.cap, options=options_from_args(args))
     args._measured_plan = mp
     return mp.plan
 
@@ -118,11 +114,8 @@ def decision_outputs(args, plan) -> tuple[dict, str]:
         u = dose_uncertainty(plan.deviation_pd, plan.kind, patient=args.patient,
                              draws=args.draws, seed=args.seed,
                              window_mm=None if args.all_doses else args.window,
-                             cap_mm=args.cap, pulleys=args.pulleys, calibration=args.calibration,
-                             pathology=getattr(args, "pathology", None) or "comitant",
-                             force_law=getattr(args, "force_law", None), procedure=procedure,
-                             objective=getattr(args, "objective", None),
-                             paths=getattr(args, "paths", None),
+                             cap_mm=args.cap, procedure=procedure,
+                             options=options_from_args(args),
                              resect_cap_mm=getattr(args, "resect_cap", None),
                              criterion=getattr(args, "criterion", None))
         out["uncertainty"] = u.to_dict()

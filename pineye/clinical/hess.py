@@ -21,11 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..solvers.activation import DEFAULT_ALPHA
 from ..checks import require_finite
 from ..records import Record
 from ..solvers.versions import GazePosition, check_gaze_angle, version_angles
 from ..surgery.cases import Case, eyes_in_version, patient_label, unilateral_case
+from ..options import ModelOptions, split_options
+from ..surgery.planning import model_keywords
 from ..surgery.procedures import plan_procedure
 from ..errors import InputError
 
@@ -190,29 +191,26 @@ def hess_target_misses(chart: HessChart) -> list[str]:
 def hess_chart(deviation_pd: float, kind: str = "exo", *, procedure: str = "unilateral",
                recession_mm: float | None = None, inner_deg: float = INNER_DEG,
                outer_deg: float = OUTER_DEG, grid_deg: float = GRID_DEG, muscle=None,
-               patient=None, cap_mm=None, pulleys: str = "active",
-               alpha: float = DEFAULT_ALPHA, tone=None, solver: str = "proxsuite",
-               pathology: str = "comitant", force_law: str | None = None,
-               objective: str | None = None, paths: str | None = None,
-               **procedure_kwargs) -> HessChart:
+               patient=None, cap_mm=None, options: ModelOptions | None = None,
+               **keywords) -> HessChart:
     """Hess-Lancaster chart data for a deviation, before and after a planned procedure
     ("unilateral": ``recession_mm``, default the plan's 0.5 mm grid recession; "bilateral";
-    "recess-resect"; "none": pre-operative only)."""
+    "recess-resect"; "none": pre-operative only). ``options`` and ``keywords`` as in
+    :func:`pineye.clinical.ninegaze.nine_gaze` (the option fields, then the procedure's)."""
     hess_positions(inner_deg, outer_deg)  # the chart's own arguments, before any solve
+    opts, procedure_kwargs = split_options(options, keywords)
     from ..checks import choice
 
     choice(procedure, "procedure", ("unilateral", "bilateral", "recess-resect", "none"))
     check_grid(grid_deg)
     if procedure == "none":
         case = unilateral_case(deviation_pd, kind, muscle=muscle, patient=patient,
-                               pulleys=pulleys, alpha=alpha, tone=tone, solver=solver,
-                               pathology=pathology, force_law=force_law, objective=objective, paths=paths)
+                               **model_keywords(opts))
         return hess_chart_for(case, (), procedure="none", inner_deg=inner_deg,
                               outer_deg=outer_deg, grid_deg=grid_deg)
     result = plan_procedure(deviation_pd, kind, procedure, recession_mm=recession_mm,
-                            muscle=muscle, patient=patient, cap_mm=cap_mm, pulleys=pulleys,
-                            alpha=alpha, tone=tone, solver=solver, pathology=pathology,
-                            force_law=force_law, objective=objective, paths=paths, **procedure_kwargs)
+                            muscle=muscle, patient=patient, cap_mm=cap_mm, options=opts,
+                            **procedure_kwargs)
     return hess_chart_for(result.case, result.operations_performed(),
                           procedure=result.description, inner_deg=inner_deg,
                           outer_deg=outer_deg, grid_deg=grid_deg)

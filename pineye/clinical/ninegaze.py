@@ -15,13 +15,13 @@ from ..checks import require_finite
 from ..records import Record
 from ..model.paths import paths_name
 from ..errors import InputError, SolverError
-from ..solvers.activation import DEFAULT_ALPHA
 from ..solvers.versions import (DEFAULT_LATERAL_DEG, InnervationCache, gaze_table, lateral_positions,
                                 nine_gaze_positions, version_angles)
 from ..surgery.cases import Case, case_from_plan, eyes_in_version, patient_label, unilateral_case
 from ..surgery.incomitance import Incomitance, IncomitanceReport, incomitance_for, lateral_incomitance
 from ..surgery.operations import Operation
-from ..surgery.planning import Plan, plan
+from ..options import ModelOptions, split_options
+from ..surgery.planning import Plan, model_keywords, plan
 from ..surgery.procedures import ProcedurePlan, plan_procedure
 
 
@@ -249,13 +249,9 @@ def field_target_misses(ng: NineGaze) -> list[str]:
 def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unilateral",
               recession_mm: float | None = None, lateral_deg: float = DEFAULT_LATERAL_DEG,
               vertical_deg: float | None = None, muscle: str | None = None, patient=None,
-              cap_mm: float | None = None, pulleys: str = "active",
-              alpha: float = DEFAULT_ALPHA, tone: float | None = None,
-              solver: str = "proxsuite", pathology: str = "comitant",
-              force_law: str | None = None, objective: str | None = None,
-              paths: str | None = None,
-              uncertainty: bool = False, draws: int = 1000, seed: int = 0,
-              **procedure_kwargs) -> NineGaze:
+              cap_mm: float | None = None, uncertainty: bool = False, draws: int = 1000,
+              seed: int = 0, options: ModelOptions | None = None,
+              **keywords) -> NineGaze:
     """The nine-gaze table for a deviation, before and after a planned procedure.
 
     procedure: "unilateral" (one-muscle recession; ``recession_mm`` overrides the planned
@@ -263,9 +259,15 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
     "recess-resect" (see :mod:`pineye.procedures`), or "none" (pre-operative only).
     uncertainty: add the post-operative table's +-1 SD band over ``draws`` drawn eyes
     (``seed``; :func:`pineye.surgery.uncertainty.nine_gaze_band`, the draws of
-    ``pineye plan --uncertainty``), for the doses of the table.
+    ``pineye plan --uncertainty``), for the doses of the table. ``options``: the model's
+    :class:`~pineye.options.ModelOptions`; its fields (pulleys, pathology, force_law,
+    objective, paths, tone, calibration, alpha, solver) may also be given as keywords,
+    which override it. The other ``keywords`` are the procedure's (fellow_patient, share,
+    resect_cap_mm, criterion: :func:`pineye.surgery.procedures.plan_procedure`).
     """
     nine_gaze_positions(lateral_deg, vertical_deg)  # the table's own arguments, first
+    opts, procedure_kwargs = split_options(options, keywords)
+    model = model_keywords(opts)
     from ..checks import choice
 
     choice(procedure, "procedure", ("unilateral", "bilateral", "recess-resect", "none"))
@@ -286,17 +288,12 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
         raise InputError(f"procedure 'none' charts the pre-operative field only: "
                          f"{', '.join(given)} would be ignored; give a procedure or drop them")
     if procedure == "none":
-        case = unilateral_case(deviation_pd, kind, muscle=muscle, patient=patient,
-                               pulleys=pulleys, alpha=alpha, tone=tone, solver=solver,
-                               pathology=pathology, force_law=force_law, objective=objective,
-                               paths=paths)
+        case = unilateral_case(deviation_pd, kind, muscle=muscle, patient=patient, **model)
         return nine_gaze_for(case, (), procedure="none", lateral_deg=lateral_deg,
                              vertical_deg=vertical_deg)
     result = plan_procedure(deviation_pd, kind, procedure, recession_mm=recession_mm,
-                            muscle=muscle, patient=patient, cap_mm=cap_mm, pulleys=pulleys,
-                            alpha=alpha, tone=tone, solver=solver, lateral_deg=lateral_deg,
-                            pathology=pathology, force_law=force_law,
-                            objective=objective, paths=paths, **procedure_kwargs)
+                            muscle=muscle, patient=patient, cap_mm=cap_mm,
+                            lateral_deg=lateral_deg, options=opts, **procedure_kwargs)
     ops = result.operations_performed()
     table = nine_gaze_for(result.case, ops, procedure=result.description,
                           lateral_deg=lateral_deg, vertical_deg=vertical_deg)
@@ -309,9 +306,7 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
         deviation_pd, kind, procedure=procedure, patient=patient, draws=draws, seed=seed,
         recession_mm=sum(op.amount_mm for op in mine if op.action == "recession"),
         resection_mm=sum(op.amount_mm for op in mine if op.action == "resection"),
-        lateral_deg=lateral_deg, vertical_deg=vertical_deg, pulleys=pulleys, alpha=alpha,
-        tone=tone, pathology=pathology, force_law=force_law, objective=objective,
-        paths=paths)
+        lateral_deg=lateral_deg, vertical_deg=vertical_deg, **model_keywords(opts, solver=False))
     return dataclasses.replace(table, postop_band=band.to_dict())
 
 

@@ -65,15 +65,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
+from ..options import ModelOptions, model_options
 from ..records import Record
 from ..solvers.result import TOLERANCES, SolverResult
 from .pathology import aligned_command
-from ..solvers.activation import DEFAULT_ALPHA, activation_tangent
+from ..solvers.activation import activation_tangent
 from ..solvers.equilibrium import equilibrium
 from ..solvers.versions import clinical_fick, listing_rotation_array
 from .measurements import MAX_PD, POSITIONS, Measurements, read_measurements
-from .pathology import (DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE, PARETIC_RATIO_RANGE,
-                        check_pathology, pathological_muscle, with_force_ratio)
+from .pathology import (FORCE_RATIO_RANGE, PARETIC_RATIO_RANGE, pathological_muscle,
+                        with_force_ratio)
 
 MAX_CONDITION = 1e8
 MIN_SENSITIVITY_PD = 1e-3
@@ -266,26 +267,26 @@ def _as_measurements(measurements) -> Measurements:
     return read_measurements(measurements)
 
 
-def _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone, calibration,
-               solver, force_law, muscle=None, objective=None, paths=None):
+def _fit_field(measurements, kind, opts: ModelOptions, patient, muscle=None):
     """(MeasurementFit, PathologyModel, PatientModel, healthy ActivationResult, tone,
-    tone source, operated muscle, timings)."""
+    tone source, operated muscle, timings) for the model options ``opts``."""
     from ..solvers.versions import innervation, nine_gaze_positions
     from . import planning
 
     t0 = time.perf_counter()
     measurements = _as_measurements(measurements)
-    pathology = check_pathology(pathology)
+    pathology = opts.pathology
     params = KIND_PARAMETERS[pathology]
-    tone, tone_source = planning.resolve_tone(tone, calibration)
-    alpha, tone, solver = planning.check_solver_input(alpha, tone, solver)
+    tone, tone_source = planning.resolve_tone(opts.tone, opts.calibration)
+    alpha, tone, solver = planning.check_solver_input(opts.alpha, tone, opts.solver)
     primary = measurements.primary
     muscle = planning.check_pathology_input(abs(primary.horizontal_pd), kind, muscle)
     if (primary.horizontal_pd > 0) != (kind == "exo"):
         raise InputError(f"the primary measurement is {primary.horizontal_pd:+g} PD "
                          f"({'exo' if primary.horizontal_pd > 0 else 'eso'}tropia) but kind "
                          f"is {kind!r}")
-    pm = planning.resolve_patient(patient, pulleys, force_law, objective, paths)
+    pm = planning.resolve_patient(patient, opts.pulleys, opts.force_law, opts.objective,
+                                  opts.paths)
     side = float(pm.patient.side)
     positions = {g.name: g for g in nine_gaze_positions(measurements.lateral_deg,
                                                          measurements.vertical_deg)}
@@ -469,17 +470,16 @@ def _describe(params, x) -> str:
     return ", ".join(f"{q.name} {v * q.scale:.4g} {q.unit}" for q, v in zip(params, x))
 
 
-def fit_measurements(measurements, kind: str = "exo", *, pathology: str = DEFAULT_PATHOLOGY,
-                     patient=None, pulleys: str = "active", alpha: float = DEFAULT_ALPHA,
-                     tone=None, calibration=None, solver: str = "proxsuite",
-                     force_law: str | None = None,
-                     objective: str | None = None,
-                     paths: str | None = None) -> MeasurementFit:
-    """Fit ``pathology`` (comitant | overacting | paretic) to every distance position of
-    ``measurements`` (a :class:`~pineye.surgery.measurements.Measurements`, a CSV/JSON file
-    path, or a list of records), as the module docstring states."""
-    return _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone,
-                      calibration, solver, force_law, objective=objective, paths=paths)[0]
+def fit_measurements(measurements, kind: str = "exo", *, patient=None,
+                     options: ModelOptions | None = None, **option_keywords) -> MeasurementFit:
+    """Fit the options' ``pathology`` (comitant | overacting | paretic) to every distance
+    position of ``measurements`` (a :class:`~pineye.surgery.measurements.Measurements`, a
+    CSV/JSON file path, or a list of records), as the module docstring states. ``options``:
+    the model's :class:`~pineye.options.ModelOptions`; its fields may also be given as
+    keywords (pathology, pulleys, alpha, tone, calibration, solver, force_law, objective,
+    paths), which override it."""
+    return _fit_field(measurements, kind, model_options(options, **option_keywords),
+                      patient)[0]
 
 
 @dataclass(frozen=True)
@@ -496,22 +496,20 @@ class MeasuredPlan(Record):
         return {**self.plan.record_items(), "measurement_fit": self.fit}
 
 
-def plan_measured(measurements, kind: str = "exo", *, pathology: str = DEFAULT_PATHOLOGY,
-                  muscle: str | None = None, patient=None, cap_mm: float | None = None,
-                  pulleys: str = "active", alpha: float = DEFAULT_ALPHA, tone=None,
-                  calibration=None, solver: str = "proxsuite",
-                  force_law: str | None = None,
-                  objective: str | None = None,
-                  paths: str | None = None) -> MeasuredPlan:
+def plan_measured(measurements, kind: str = "exo", *, muscle: str | None = None,
+                  patient=None, cap_mm: float | None = None,
+                  options: ModelOptions | None = None, **option_keywords) -> MeasuredPlan:
     """The one-muscle recession plan (as :func:`pineye.surgery.planning.plan`) for the
     pathology fitted to ``measurements`` (file path, Measurements or records) by
-    :func:`fit_measurements`; the plan's ``deviation_pd`` is the measured primary one."""
+    :func:`fit_measurements`; the plan's ``deviation_pd`` is the measured primary one.
+    ``options`` and the option keywords as in :func:`fit_measurements`."""
     from .operations import recession_cap_mm
     from . import planning
 
+    opts = model_options(options, **option_keywords)
     f, path, pm, act, tone, tone_source, muscle, t0 = _fit_field(
-        measurements, kind, pathology, patient, pulleys, alpha, tone, calibration, solver,
-        force_law, muscle, objective, paths)
+        measurements, kind, opts, patient, muscle)
+    alpha = opts.alpha
     cap = recession_cap_mm(muscle, cap_mm)
     primary = abs(_as_measurements(measurements).primary.horizontal_pd)
     steps = {"pathology": {"iterations": f.iterations, "wall_time_s": f.wall_time_s}}

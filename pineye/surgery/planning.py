@@ -254,6 +254,20 @@ def resolve_tone(tone=None, calibration=None) -> tuple[float, str]:
     return shipped_calibration()
 
 
+def model_keywords(opts: ModelOptions, *, solver: bool = True) -> dict:
+    """The options as the keywords of the planning steps (the functions below
+    :func:`plan`: ``pulleys``, ``alpha``, ``tone``, ``solver``, ``pathology``,
+    ``force_law``, ``objective``, ``paths``), the calibration file read for its tone (None:
+    the steps' default, the shipped calibration's). ``solver=False`` leaves the solver
+    out (for the steps that solve their QPs in JAX only)."""
+    tone = opts.tone if opts.calibration is None else read_calibration(opts.calibration)[0]
+    out = dict(pulleys=opts.pulleys, alpha=opts.alpha, tone=tone, pathology=opts.pathology,
+               force_law=opts.force_law, objective=opts.objective, paths=opts.paths)
+    if solver:
+        out["solver"] = opts.solver
+    return out
+
+
 @lru_cache(maxsize=32)
 def _cached_patient(path: str, mtime: float, pulleys: str) -> PatientModel:
     return load_patient(path, pulleys=pulleys)

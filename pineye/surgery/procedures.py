@@ -57,7 +57,9 @@ from ..model.forcelaw import force_law_name
 from ..model.patient import MUSCLES, Patient
 from ..model.objective import objective_name
 from ..model.paths import paths_name
-from .planning import KINDS, Deviation, plan, check_pathology_input, check_recession_mm, default_tone, resolve_patient
+from .planning import (KINDS, Deviation, plan, check_pathology_input, check_recession_mm,
+                       default_tone, model_keywords, resolve_patient)
+from ..options import ModelOptions, split_options
 from .recession import RECESSION_SEARCH_RANGE_M, read_recession_fit
 from ..checks import choice, number, require_finite
 from ..units import MM
@@ -467,15 +469,18 @@ def plan_recess_resect(deviation_pd: float, kind: str = "exo", *, muscle=None, p
                    assumptions, lateral_deg, cache, t_start)
 
 
-def plan_procedure(deviation_pd: float, kind: str = "exo", procedure: str = "unilateral",
-                   **plan_kwargs) -> ProcedurePlan:
+def plan_procedure(deviation_pd: float, kind: str = "exo", procedure: str = "unilateral", *,
+                   options: ModelOptions | None = None, **plan_kwargs) -> ProcedurePlan:
     """Plan ``procedure`` ("unilateral", "bilateral" or "recess-resect") for a measured
-    primary-gaze deviation (PD > 0, kind "exo"/"eso"). ``plan_kwargs``: those of
-    planning.plan (muscle, patient, cap_mm, pulleys, alpha, tone, solver) plus
-    ``lateral_deg`` (incomitance gaze, default 25 deg) and, per procedure:
-    unilateral ``recession_mm``; bilateral ``fellow_patient``, ``share``;
-    recess-resect ``resect_cap_mm``, ``criterion``. Keywords of another procedure that are
-    None are ignored, others are an error."""
+    primary-gaze deviation (PD > 0, kind "exo"/"eso"). ``options``: the model's
+    :class:`~pineye.options.ModelOptions` (its fields may also be given as keywords, which
+    override it, as in :func:`pineye.surgery.planning.plan`). ``plan_kwargs``: planning.plan's
+    own (muscle, patient, cap_mm) plus ``lateral_deg`` (incomitance gaze, default 25 deg)
+    and, per procedure: unilateral ``recession_mm``; bilateral ``fellow_patient``,
+    ``share``; recess-resect ``resect_cap_mm``, ``criterion``. Keywords of another
+    procedure that are None are ignored, others are an error."""
+    opts, plan_kwargs = split_options(options, plan_kwargs)
+    plan_kwargs = {**plan_kwargs, **model_keywords(opts)}
     choice(kind, "kind ('exo' = exotropia, 'eso' = esotropia)", tuple(KINDS))
     choice(procedure, "procedure", tuple(PROCEDURE_OPTIONS))
     for other, names in PROCEDURE_OPTIONS.items():

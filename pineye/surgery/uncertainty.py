@@ -73,6 +73,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
+from ..options import ModelOptions, model_options
 from ..records import Record
 from ..model.innervation import composed_command
 from ..model.patient import MUSCLES
@@ -576,17 +577,24 @@ def _procedure_nominal(st: _Setting, resect_cap_mm, criterion, pulleys, force_la
 
 def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, draws=DEFAULT_DRAWS,
                      seed=DEFAULT_SEED, window_mm=DEFAULT_WINDOW_MM, cap_mm=None,
-                     pulleys: str = "active", alpha: float = DEFAULT_ALPHA, tone=None,
-                     calibration=None, gradient: bool = True,
-                     pathology: str = DEFAULT_PATHOLOGY, procedure: str = "unilateral",
-                     force_law: str | None = None, sd: dict | None = None,
-                     resect_cap_mm=None, criterion=None,
-                     objective: str | None = None,
-                     paths: str | None = None) -> DoseUncertainty:
+                     gradient: bool = True, procedure: str = "unilateral",
+                     sd: dict | None = None, resect_cap_mm=None, criterion=None,
+                     options: ModelOptions | None = None,
+                     **option_keywords) -> DoseUncertainty:
     """Each candidate dose's distribution of outcomes over ``draws`` drawn eyes (module
     docstring), for ``procedure`` ("unilateral", "bilateral", "recess-resect") with the
     plan's ``pathology``. ``sd``: SDs overriding data/sensitivity_parameters.csv (SI).
-    Raises InputError on bad input and NoSolutionError when the nominal eye has no plan."""
+    Raises InputError on bad input and NoSolutionError when the nominal eye has no plan.
+    ``options``: the model's :class:`~pineye.options.ModelOptions` (its fields may also be
+    given as keywords, which override it); the drawn eyes' QPs are solved in JAX, so its
+    solver must be the default, "proxsuite"."""
+    opts = model_options(options, **option_keywords)
+    if opts.solver != "proxsuite":
+        raise InputError(f"dose_uncertainty solves the drawn eyes' QPs in JAX (solver "
+                         f"'proxsuite'); solver {opts.solver!r} is not available here")
+    pulleys, alpha, tone, calibration = opts.pulleys, opts.alpha, opts.tone, opts.calibration
+    pathology, force_law, objective, paths = (opts.pathology, opts.force_law, opts.objective,
+                                              opts.paths)
     t_start = time.perf_counter()
     times = {}
     n, seed = check_draws(draws, seed)

@@ -476,7 +476,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
                                        criterion=req.criterion)}[req.procedure]
         r = _procedures.plan_procedure(req.deviation_pd, req.kind, req.procedure, patient=pm,
                                        cap_mm=req.cap_mm, lateral_deg=DEFAULT_LATERAL_DEG,
-                                       **req.model_kwargs(),
+                                       options=req.model_options(),
                                        **{k: v for k, v in extra.items() if v is not None})
         plan_json, planned = r.to_dict(), r
         text = _procedures.format_procedure_plan(r)
@@ -490,7 +490,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         if clinical:  # the one-muscle curve for reference: what one recession alone leaves
             try:
                 p = _planning.plan(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm,
-                                   **req.model_kwargs())
+                                   options=req.model_options())
                 dose = _dose_response(
                     p, pm, None,
                     f"for reference: one-muscle {p.muscle} recession alone, {pm.side} eye "
@@ -513,7 +513,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
               if req.procedure == "recess-resect" else {})
         u = dose_uncertainty(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm,
                              draws=UNCERTAINTY_DRAWS, procedure=req.procedure,
-                             **req.model_kwargs(), **rr)
+                             options=req.model_options(), **rr)
         plan_json = dict(plan_json, uncertainty=u.to_dict())
         text += "\n" + format_uncertainty(u)
         t["uncertainty"] = time.perf_counter()
