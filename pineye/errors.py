@@ -72,19 +72,6 @@ class OutputExistsError(InputError, FileExistsError):
     names it."""
 
 
-# The tags of the first NoSolutionError (a free-form ``reason``), read as a Status by name:
-# code that still passes ``reason=`` keeps working and gets the status its tag meant.
-_STATUS_OF_REASON = {
-    "force_ratio_bound": "AT_BOUND", "recession_range": "AT_BOUND",
-    "fit_at_bound": "AT_BOUND", "resection_overcorrects": "AT_BOUND",
-    "pathology_not_converged": "MAX_ITERATIONS", "no_equilibrium": "MAX_ITERATIONS",
-    "equilibrium_diverged": "DIVERGED", "unstable_equilibrium": "UNSTABLE",
-    "no_stable_equilibrium": "UNSTABLE", "fit_no_equilibrium": "INNER_FAILED",
-    "not_identifiable": "NOT_IDENTIFIABLE", "no_candidate": "INFEASIBLE",
-    "no_valid_draw": "INFEASIBLE", "calibration_not_better": "INFEASIBLE",
-}
-
-
 class NoSolutionError(PineyeError):
     """The model has no answer for valid input.
 
@@ -93,18 +80,17 @@ class NoSolutionError(PineyeError):
     the deviation, ``Status.UNSTABLE`` for an unstable equilibrium gaze), ``solver`` (the
     solve that had no answer), ``value`` (what was asked, e.g. the deviation in PD, or None)
     and ``bound`` (the limit that was reached, e.g. the largest deviation the muscle
-    explains, or None). ``reason`` is ``"<solver>_<status>"`` in lower case (e.g.
-    ``"force_ratio_at_bound"``) unless a legacy tag was given.
+    explains, or None). ``status`` defaults to ``Status.INFEASIBLE``, ``solver`` to
+    "model". ``reason`` is ``"<solver>_<status>"`` in lower case (e.g.
+    ``"force_ratio_at_bound"``): one tag of the two.
     """
 
-    def __init__(self, message: str, *, status=None, solver: str | None = None,
-                 reason: str | None = None, value=None, bound=None):
+    def __init__(self, message: str, *, status=Status.INFEASIBLE, solver: str = "model",
+                 value=None, bound=None):
         super().__init__(message)
-        if status is None:
-            status = Status[_STATUS_OF_REASON.get(reason, "INFEASIBLE")]
         self.status = Status(status)
-        self.solver = solver or (reason or "model")
-        self.reason = reason or f"{self.solver}_{self.status.name.lower()}"
+        self.solver = solver
+        self.reason = f"{self.solver}_{self.status.name.lower()}"
         self.value = value
         self.bound = bound
 

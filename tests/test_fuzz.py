@@ -1228,7 +1228,7 @@ def _run_cli(argv, root, box, before, must_fail):
     if code == 2:
         raise InputError(text)  # refused on one line: a clear error
     if code == 3:
-        raise NoSolutionError(text, reason="cli")
+        raise NoSolutionError(text, solver="cli")
     return {"exit": code}
 
 
@@ -1302,7 +1302,7 @@ def test_hill_plan_beyond_the_models_range_is_refused():
     against 14.69 mm): the dose-response check refuses it, naming the model's range."""
     with pytest.raises(NoSolutionError, match="beyond this model's range") as info:
         pineye.plan(96.0, "exo", force_law="hill")
-    assert info.value.reason == "dose_response_reversed"
+    assert info.value.solver == "dose_response"
 
 
 @pytest.mark.skipif(not FULL, reason="the full run's sweep (PINEYE_FUZZ_FULL=1)")

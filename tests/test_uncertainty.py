@@ -9,6 +9,7 @@ import pytest
 from pineye.errors import InputError
 from pineye.studies import sensitivity
 from pineye.studies.pipeline import planned_recession, with_patient
+from pineye.clinical import uncertainty as uncertainty_text
 from pineye.surgery import batch, planning, uncertainty
 
 DRAWS, WINDOW = 3, 1.0
@@ -174,8 +175,8 @@ def test_two_muscle_nominal_rows_are_the_plans():
     for u in (b, rr):
         means = [o.mean_pd for o in u.options]
         assert all(x > y for x, y in zip(means, means[1:]))
-    assert "bilateral" in uncertainty.format_uncertainty(b)
-    assert "resection" in uncertainty.format_uncertainty(rr)
+    assert "bilateral" in uncertainty_text.format_uncertainty(b)
+    assert "resection" in uncertainty_text.format_uncertainty(rr)
 
 
 @pytest.mark.parametrize("kw,expected", [
@@ -197,9 +198,9 @@ def test_candidate_doses():
 
 
 def test_text_and_plot(result, tmp_path):
-    text = uncertainty.format_uncertainty(result)
+    text = uncertainty_text.format_uncertainty(result)
     assert "P<=10PD" in text and "<- nominal" in text and f"{DRAWS} drawn eyes" in text
-    path = uncertainty.plot_uncertainty(result, tmp_path / "p.png")
+    path = uncertainty_text.plot_uncertainty(result, tmp_path / "p.png")
     assert path.stat().st_size > 1000
 
 

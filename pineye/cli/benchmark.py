@@ -427,6 +427,35 @@ def _torque_costs(n: int = 1000, repeats: int = 20) -> dict:
     return out
 
 
+def measure_uncertainty(draws: int, seed: int = 0, repeats: int = 3) -> dict:
+    """Wall times (s) of :func:`dose_uncertainty` for 25 PD exotropia on the bundled eye
+    (the plan's default pathology): the first call (JIT compilation included), then the
+    median of ``repeats`` warm calls with the default window and with every grid dose (0.5 mm
+    to the cap), each with its CPU time (s, this process; less sensitive than the wall time
+    to other processes) and the 1-minute load average before it."""
+    from pineye.surgery.uncertainty import DEFAULT_WINDOW_MM, dose_uncertainty
+
+    t0 = time.perf_counter()
+    first = dose_uncertainty(25.0, "exo", draws=draws, seed=seed, window_mm=None)
+    first_s = time.perf_counter() - t0
+    out = {"draws": draws, "first_call_s": first_s, "pathology": first.pathology}
+    for name, window in (("window", DEFAULT_WINDOW_MM), ("all_doses", None)):
+        load = os.getloadavg()[0]
+        runs, cpu = [], []
+        for k in range(repeats):
+            c = time.process_time()
+            runs.append(dose_uncertainty(25.0, "exo", draws=draws, seed=seed + 1 + k,
+                                         window_mm=window))
+            cpu.append(time.process_time() - c)
+        out[name] = {"options": len(runs[0].options),
+                     "wall_s": statistics.median(r.wall_time_s for r in runs),
+                     "cpu_s": statistics.median(cpu), "load_average": load,
+                     "steps_s": {k: statistics.median(r.step_times_s[k] for r in runs)
+                                 for k in runs[0].step_times_s}}
+    out["best_option_mm"], out["nominal_option_mm"] = first.best_option_mm, first.nominal_option_mm
+    return out
+
+
 def measure_sensitivity(wait_s: float = 0.0, poll_s: float = 5.0):
     """Wall time of run_sensitivity_study(out_dir=None, progress=False), or None when
     pineye.studies.sensitivity does not exist (after waiting up to wait_s seconds)."""
@@ -495,9 +524,7 @@ def run(options) -> dict:
             results["cold_start_cached"] = None
     results["warm_plan"] = measure_warm_plans(options.plans)
     results["batch"] = measure_batch(options.batch, seed=options.seed)
-    from pineye.surgery.uncertainty import measure_speed
-
-    results["uncertainty"] = measure_speed(options.batch, seed=options.seed)
+    results["uncertainty"] = measure_uncertainty(options.batch, seed=options.seed)
     results["baseline"] = (None if options.skip_baseline
                            else measure_baseline(options.baseline, cost_batch=options.batch))
     results["sensitivity"] = (None if options.skip_sensitivity

@@ -108,7 +108,8 @@ def decision_outputs(args, plan) -> tuple[dict, str]:
         out["measurement_fit"] = mp.fit.to_dict()
         text += "\n" + format_fit(mp.fit)
     if getattr(args, "uncertainty", False):
-        from ..surgery.uncertainty import dose_uncertainty, format_uncertainty, plot_uncertainty
+        from ..clinical.uncertainty import format_uncertainty, plot_uncertainty
+        from ..surgery.uncertainty import dose_uncertainty
 
         procedure = getattr(args, "procedure", None) or "unilateral"
         u = dose_uncertainty(plan.deviation_pd, plan.kind, patient=args.patient,

@@ -124,10 +124,7 @@ SHIPPED_VARIANTS = {
     "myopic_-9D.urdf": -9.0,
 }
 
-# Newton iterations of the arc rule: the insertion moves by a few degrees at most, from a
-# zero start; quadratic convergence reaches round-off in 4-5, the rest are a margin. The
-# result is checked against ARC_TOLERANCE_M.
-_ARC_NEWTON_STEPS = 10
+# The arc rule's solve (globe.angle_for_arc) is checked against this residual (m).
 ARC_TOLERANCE_M = 1e-12
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.+\-]+$")
 
@@ -337,22 +334,18 @@ def _limbus_arc(semi_axes, points, limbus_radius):
 def _arc_solve(semi, p, target, limbus_radius):
     """One point: the rotation delta (rad) in its meridian plane that puts it at the limbus
     arc ``target`` (m) on the globe ``semi``, the residual (m), and the meridian's unit
-    tangent at the point (toward posterior): Newton on the arc, a fixed number of steps."""
+    tangent at the point (toward posterior). The meridian from the limbus is a plane section
+    of the sclera: the angle whose arc is ``target`` is :func:`globe.angle_for_arc`'s (the
+    one Newton solve on arc length, from the spherical guess target / |p|)."""
     e, w = _meridian(p)
     phi0 = _polar_angle(e, w, p)
     phi_limbus = _limbus_angle(semi, w, limbus_radius)
-
-    def residual(delta):
-        return _arc_from_limbus(semi, e, w, phi_limbus, phi0 + delta) - target
-
-    slope = jax.grad(residual)
-
-    def newton(_, delta):
-        return delta - residual(delta) / slope(delta)
-
-    delta = jax.lax.fori_loop(0, _ARC_NEWTON_STEPS, newton, jnp.zeros_like(phi0))
+    u = jnp.cos(phi_limbus) * e + jnp.sin(phi_limbus) * w
+    v = -jnp.sin(phi_limbus) * e + jnp.cos(phi_limbus) * w
+    delta = phi_limbus + globe.angle_for_arc(semi, u, v, target, jnp.linalg.norm(p)) - phi0
+    residual = _arc_from_limbus(semi, e, w, phi_limbus, phi0 + delta) - target
     tangent = -jnp.sin(phi0) * e + jnp.cos(phi0) * w
-    return delta, residual(delta), tangent
+    return delta, residual, tangent
 
 
 @jax.jit

@@ -160,6 +160,28 @@ def require_stable(eq: Equilibrium, what: str = "equilibrium") -> Equilibrium:
     return eq
 
 
+def deviation_derivative(eq, activations, patient_at, x, side):
+    r"""dD/dx of the horizontal deviation D (rad, + = abducted for either eye) at an
+    equilibrium ``eq`` of the eye ``patient_at(x)``, with respect to the scalar parameter x
+    of that eye (a force ratio, a recession angle, ...), by the implicit function theorem.
+
+    :math:`\partial	au/\partial x` is the forward-mode derivative of the net torque at the
+    fixed rotation :math:`R^*` (the unit of x in the denominator: N·m per unit of x); the
+    equilibrium moves by :math:`d\delta = -J^{-1}\partial	au/\partial x` (J, N·m/rad, from
+    the Newton solve) and the gaze :math:`g = R e_x` by :math:`dg = d\delta 	imes g`, so
+    :math:`dD = s (g_x dg_z - g_z dg_x) / (g_x^2 + g_z^2)`, s = ``side`` (+1 right, -1
+    left). Same value as forward-mode differentiation through :func:`equilibrium`, without
+    tracing a derivative of the Newton solve. Pure JAX.
+    """
+    R = eq.rotation
+    _, dtau = jax.jvp(lambda y: net_torque(R, activations, patient_at(y)), (x,),
+                      (jnp.ones_like(x),))
+    d_delta = -jnp.linalg.solve(eq.jacobian, dtau)
+    g = R[:, 0]
+    dg = jnp.cross(d_delta, g)
+    return side * (g[0] * dg[2] - g[2] * dg[0]) / (g[0] ** 2 + g[2] ** 2)
+
+
 @jax.jit
 def equilibrium_deviation(activations, patient, R0):
     """The equilibrium from ``R0`` and its (horizontal, vertical, torsion) Fick angles in rad,

@@ -47,7 +47,7 @@ from ..solvers.activation import DEFAULT_TONE
 from . import check_finite, prepare_outputs, write_csv
 from .clinical import ClinicalTable, interval_error, intervals, load_clinical_table
 from .pipeline import planned_recession
-from ..errors import PineyeError, InputError, NoSolutionError, SolverError
+from ..errors import PineyeError, InputError, NoSolutionError, SolverError, Status
 
 TONE_BOUNDS = (0.02, 0.30)
 GRID_STEP = 0.01
@@ -279,7 +279,7 @@ def check_improves(result: CalibrationResult, allow_worse: bool = False) -> None
             f"the fitted tone {result.tone:g} does not lower the mean interval error "
             f"({result.before.interval_error_mm:.4f} mm at tone {result.tone_before:g} -> "
             f"{result.after.interval_error_mm:.4f} mm); not written (allow_worse / "
-            "--allow-worse writes it anyway)", reason="calibration_not_better",
+            "--allow-worse writes it anyway)", status=Status.INFEASIBLE, solver="calibration",
             value=result.after.interval_error_mm, bound=result.before.interval_error_mm)
 
 

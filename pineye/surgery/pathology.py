@@ -21,9 +21,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..solvers.equilibrium import equilibrium
+from ..solvers.equilibrium import deviation_derivative, equilibrium
 from ..model.innervation import composed_command
-from ..model.plant import net_torque
 from ..model.rotations import fick_from_rotation
 from ..solvers.result import TOLERANCES, SolverResult, Status, first_status
 
@@ -62,25 +61,16 @@ def horizontal_deviation(R, patient):
 
 
 def deviation_slope(eq, activations, patient, muscle_mask, ratio=1.0):
-    r"""dD/dk at an equilibrium of the eye whose masked muscle has ``ratio`` x its nominal
-    F_max (``patient`` is the nominal eye), by the implicit function theorem.
-
-    :math:`\partial\tau/\partial k` is the forward-mode derivative of the net torque at the
-    fixed rotation :math:`R^*` (exact for either force law: under the LTI law the tension's
-    stiffness term K (L - L_p) does not scale with F_max, so the torque is not proportional
-    to it); the equilibrium moves by :math:`d\delta = -J^{-1}\partial\tau/\partial k`
-    (J from the Newton solve) and the gaze g = R e_x by :math:`dg = d\delta \times g`, so
-    :math:`dD = s (g_x dg_z - g_z dg_x) / (g_x^2 + g_z^2)`, s the side. Same value as
-    forward-mode differentiation through :func:`pineye.equilibrium.equilibrium` (tested),
-    without tracing a derivative of the Newton solve.
+    r"""dD/dk (rad per unit of k) at an equilibrium of the eye whose masked muscle has
+    ``ratio`` x its nominal F_max (``patient`` is the nominal eye), by the implicit function
+    theorem: :func:`pineye.solvers.equilibrium.deviation_derivative` with x = k (exact for
+    either force law: under the LTI law the tension's stiffness term K (L - L_p) does not
+    scale with F_max, so the torque is not proportional to it). Same value as forward-mode
+    differentiation through :func:`pineye.solvers.equilibrium.equilibrium` (tested).
     """
-    R = eq.rotation
-    _, dtau = jax.jvp(lambda k: net_torque(R, activations, with_force_ratio(patient, muscle_mask, k)),
-                      (jnp.asarray(ratio, dtype=float),), (jnp.asarray(1.0),))
-    d_delta = -jnp.linalg.solve(eq.jacobian, dtau)
-    g = R[:, 0]
-    dg = jnp.cross(d_delta, g)
-    return patient.side * (g[0] * dg[2] - g[2] * dg[0]) / (g[0] ** 2 + g[2] ** 2)
+    return deviation_derivative(eq, activations,
+                                lambda k: with_force_ratio(patient, muscle_mask, k),
+                                jnp.asarray(ratio, dtype=float), patient.side)
 
 
 def fit_force_ratio(patient, activations, muscle_mask, target_rad,
@@ -124,10 +114,7 @@ def fit_force_ratio(patient, activations, muscle_mask, target_rad,
                         PathologyFitInfo(eq.rotation, dev, newton + eq.iterations, ok, at_bound))
 
 
-
 # ----------------------------------------------------------------------------- comitant
-
-COMITANT_TOLERANCE_RAD = TOLERANCES.comitant_rad
 
 
 def comitant_command(patient, alpha, tone, offset_rad, vertical_offset_rad=0.0):
@@ -207,7 +194,7 @@ def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0,
 
     def cond(state):
         _, _, _, k, error, ok, _ = state
-        return (k == 0) | ((jnp.abs(error) > COMITANT_TOLERANCE_RAD)
+        return (k == 0) | ((jnp.abs(error) > TOLERANCES.comitant_rad)
                            & (k < TOLERANCES.max_iterations) & ok)
 
     # one evaluation site (one compiled copy of the QP and the equilibrium): the state
@@ -224,7 +211,7 @@ def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0,
     aligned = aligned_command(a, own_position_command)
     residual = jnp.abs(error)
     status = first_status((~ok, Status.INNER_FAILED),
-                          (~(residual <= COMITANT_TOLERANCE_RAD), Status.MAX_ITERATIONS))
+                          (~(residual <= TOLERANCES.comitant_rad), Status.MAX_ITERATIONS))
     return SolverResult(offset, status, k, residual,
                         ComitantFitInfo(aligned, a, R, error + target_rad, qp_ok))
 

@@ -27,7 +27,7 @@ from ..solvers.activation import (DEFAULT_ALPHA, ActivationResult, activations_h
                                   check_tone)
 from ..solvers.boxqp import ACTIVE_SET_STEPS
 from ..solvers.result import TOLERANCES
-from .pathology import (COMITANT_TOLERANCE_RAD, DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE,
+from .pathology import (DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE,
                         aligned_command, check_pathology, pathological_muscle,
                         ratio_range_for)
 from ..model.forcelaw import check_force_law, force_law_name, with_force_law
@@ -474,9 +474,6 @@ class PathologyModel:
         return self.activations if self.preop_activations is None else self.preop_activations
 
 
-COMITANT_MAX_ITERATIONS = TOLERANCES.max_iterations
-
-
 def comitant_command(pm: PatientModel, offset_rad: float, *, alpha, tone, solver,
                      vertical_offset_rad: float = 0.0):
     """The healthy twin's command holding abduction ``offset_rad`` and elevation
@@ -502,13 +499,13 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
         target = sign * math.atan(deviation_pd / 100.0)
         offset, iterations = target, 0
         mask = MUSCLE_MASKS[muscle]
-        for _ in range(COMITANT_MAX_ITERATIONS):
+        for _ in range(TOLERANCES.max_iterations):
             if not abs(offset) < math.pi / 2:  # the command would be beyond +-90 deg
                 raise NoSolutionError(
                     f"no comitant command explains {deviation_pd:g} PD with alpha {alpha:g}, "
                     f"tone {tone:g}: the eye falls short of the commanded gaze by more than "
-                    "the command's range (+-90 deg) allows", reason="pathology_not_converged",
-                    value=deviation_pd)
+                    "the command's range (+-90 deg) allows", status=Status.MAX_ITERATIONS,
+                    solver="comitant", value=deviation_pd)
             cmd = comitant_command(pm, offset, alpha=alpha, tone=tone, solver=solver)
             iterations += int(cmd.iterations or 0)
             eq, angles = jit_simulate_recessions(pm.patient, jnp.asarray(cmd.activations), mask,
@@ -519,7 +516,7 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
                     "stable equilibrium gaze", status=Status.INNER_FAILED, solver="comitant",
                     value=deviation_pd)
             error = float(angles[0, 0]) - target
-            if abs(error) <= COMITANT_TOLERANCE_RAD:
+            if abs(error) <= TOLERANCES.comitant_rad:
                 break
             offset -= error
         else:
@@ -644,7 +641,7 @@ def check_dose_response(pm: PatientModel, act, result: Plan, pathology: str, *, 
             f"{result.recession_mm:.2f} mm it needs, {d2:g} PD would need no more (the "
             f"recession no longer grows with the deviation: the recessed {result.muscle}'s "
             f"moment arm is {arm:.1f} mm of its {arm0:.1f} mm)",
-            reason="dose_response_reversed", value=result.deviation_pd,
+            status=Status.INFEASIBLE, solver="dose_response", value=result.deviation_pd,
             bound=result.recession_mm)
 
 

@@ -130,7 +130,7 @@ def fit_recession(patient, activations, muscle_mask,
         k, size = 0, jnp.asarray(0.0)
 
     # stage 2: Newton on the equilibrium's horizontal deviation D(phi) (module docstring)
-    from ..solvers.equilibrium import equilibrium_without_tangent
+    from ..solvers.equilibrium import deviation_derivative, equilibrium_without_tangent
 
     def patient_at(ph):
         moved = point_on_section(patient.semi_axes, u, v, ph, centre)
@@ -138,14 +138,8 @@ def fit_recession(patient, activations, muscle_mask,
 
     def deviation_and_slope(ph, R0):
         eq = equilibrium_without_tangent(activations, patient_at(ph), R0)
-        R = eq.rotation
-        dev = patient.side * fick_from_rotation(R)[0]
-        _, dtau = jax.jvp(lambda x: net_torque(R, activations, patient_at(x)), (ph,),
-                          (jnp.ones_like(ph),))
-        d_delta = -jnp.linalg.solve(eq.jacobian, dtau)
-        g = R[:, 0]
-        dg = jnp.cross(d_delta, g)
-        slope = patient.side * (g[0] * dg[2] - g[2] * dg[0]) / (g[0] ** 2 + g[2] ** 2)
+        dev = patient.side * fick_from_rotation(eq.rotation)[0]
+        slope = deviation_derivative(eq, activations, patient_at, ph, patient.side)
         return dev, slope, eq
 
     def newton_step(state):

@@ -60,6 +60,9 @@ recession's :math:`D_{post}(r, x, \theta) = 0` (the post-operative horizontal de
 primary gaze, which the recession fit zeroes), each differentiated by the implicit function
 theorem — written as one Newton step from the converged solution, whose first derivative
 is the implicit one, so no loop is differentiated.
+
+This module computes; :mod:`pineye.clinical.uncertainty` presents (the table as text, the
+probability figure), and ``pineye bench`` times it.
 """
 
 from __future__ import annotations
@@ -788,115 +791,3 @@ def nine_gaze_band(deviation_pd: float, kind: str = "exo", *, recession_mm: floa
             for j, p in enumerate(positions)]
     return NineGazeBand(procedure, pathology, float(r), float(s_mm), n, seed, int(valid.sum()),
                         dropped, DISTRIBUTION, rows)
-
-
-# ----------------------------------------------------------------------------- output
-
-
-def format_uncertainty(u: DoseUncertainty) -> str:
-    """The probability table as ``pineye plan --uncertainty`` prints it."""
-    dev = "exotropia" if u.kind == "exo" else "esotropia"
-    other = "eso" if u.kind == "exo" else "exo"
-    drop = ", ".join(f"{k} {v}" for k, v in u.dropped.items() if v) or "none"
-    what = {"unilateral": f"{u.muscle} recession",
-            "bilateral": f"bilateral {u.muscle} recession (the dose in each eye)",
-            "recess-resect": f"{u.muscle} recession + {batch.ANTAGONIST[u.muscle]} resection "
-                             f"{u.resection_mm:g} mm (the plan's split)"}[u.procedure]
-    lines = [
-        f"  dose under uncertainty: {u.deviation_pd:g} PD {dev}, {what}, "
-        f"patient {u.patient}",
-        f"    {u.draws} drawn eyes (seed {u.seed}; {u.n_valid} used, dropped: {drop}): "
-        f"{u.distribution}",
-        f"    {'dose mm':>8} {'nominal':>8} {'mean':>7} {'SD':>6} {'5%':>7} {'95%':>7} "
-        f"{'P<=5PD':>7} {'P<=10PD':>8} {'over>10':>8} {'under>10':>9}",
-    ]
-    for o in u.options:
-        tag = ("  <- nominal" if o.recession_mm == u.nominal_option_mm else "") + (
-            "  <- best" if o.recession_mm == u.best_option_mm else "")
-        lines.append(
-            f"    {o.recession_mm:8.1f} {o.nominal_residual_pd:+8.2f} {o.mean_pd:+7.2f} "
-            f"{o.sd_pd:6.2f} {o.q05_pd:+7.2f} {o.q95_pd:+7.2f} {o.p_within_5:7.1%} "
-            f"{o.p_within_10:8.1%} {o.p_over_10:8.1%} {o.p_under_10:9.1%}{tag}")
-    lines.append(f"    pathology: {u.pathology_detail}; 'nominal' = the plan's eye")
-    if u.procedure == "bilateral":
-        lines.append("    both eyes: the fellow eye is the drawn eye's mirror image (the plan's "
-                     "assumption), each carrying half the deviation angle")
-    lines.append(f"    post-operative primary deviation in PD (+ exo / - eso); over = consecutive "
-                 f"{other}tropia beyond {OVERCORRECTION_PD:g} PD")
-    if u.best_differs:
-        lines.append(f"    the option most likely to succeed ({u.best_option_mm:.1f} mm) DIFFERS "
-                     f"from the nominal plan ({u.nominal_option_mm:.1f} mm)")
-    else:
-        lines.append(f"    the nominal option ({u.nominal_option_mm:.1f} mm) is also the one most "
-                     "likely to succeed (P within 10 PD, then within 5 PD)")
-    lines.append(f"    r*: nominal {u.nominal_recession_mm:.2f} mm; over the draws mean "
-                 f"{u.recession_mean_sampled_mm:.2f} mm, SD {u.recession_sd_sampled_mm:.3f} mm "
-                 f"(sampled) vs {u.recession_sd_gradient_mm:.3f} mm (first order, implicit "
-                 "gradients)")
-    if u.gradient:
-        lines.append("    dr*/dtheta x 1 SD (mm): " + ", ".join(
-            f"{g.parameter} {g.derivative_mm:+.3f}" for g in u.gradient))
-    lines.append(f"    ({u.wall_time_s * 1e3:.0f} ms)")
-    return "\n".join(lines)
-
-
-def uncertainty_figure(u: DoseUncertainty):
-    """Probability vs dose as a matplotlib ``Figure``: within 5 PD, within 10 PD,
-    over-correction beyond 10 PD."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.4, 4.0), layout="constrained")
-    ax = fig.subplots()
-    d = [o.recession_mm for o in u.options]
-    ax.plot(d, [o.p_within_10 for o in u.options], "o-", label="|dev| <= 10 PD (success)")
-    ax.plot(d, [o.p_within_5 for o in u.options], "s-", label="|dev| <= 5 PD")
-    ax.plot(d, [o.p_over_10 for o in u.options], "^-", color="tab:red",
-            label="over-correction > 10 PD")
-    ax.axvline(u.nominal_option_mm, color="grey", ls="--", label="nominal option")
-    if u.best_differs:
-        ax.axvline(u.best_option_mm, color="tab:green", ls=":", label="best option")
-    ax.set_xlabel(f"{u.muscle} recession (mm, 0.5 mm grid)")
-    ax.set_ylabel("probability")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"{u.deviation_pd:g} PD {'exo' if u.kind == 'exo' else 'eso'}tropia, "
-                 f"{u.n_valid} drawn eyes (seed {u.seed})", fontsize=9)
-    ax.legend(fontsize=7)
-    return fig
-
-
-def plot_uncertainty(u: DoseUncertainty, path, force: bool = False):
-    """Write :func:`uncertainty_figure` as an image (PNG), by the output rule
-    (:func:`pineye.outputs.save_figure`)."""
-    from ..outputs import save_figure
-
-    return save_figure(uncertainty_figure(u), path, force, "uncertainty plot", dpi=130)
-
-
-def measure_speed(draws: int = DEFAULT_DRAWS, seed: int = DEFAULT_SEED, repeats: int = 3) -> dict:
-    """Wall times (s) of :func:`dose_uncertainty` for 25 PD exotropia on the bundled eye
-    (the plan's default pathology): the first call (JIT compilation included), then the
-    median of ``repeats`` warm calls with the default window and with every grid dose (0.5 mm
-    to the cap), each with its CPU time (s, this process; less sensitive than the wall time
-    to other processes) and the 1-minute load average before it. For the benchmark."""
-    import os
-    import statistics
-
-    t0 = time.perf_counter()
-    first = dose_uncertainty(25.0, "exo", draws=draws, seed=seed, window_mm=None)
-    first_s = time.perf_counter() - t0
-    out = {"draws": draws, "first_call_s": first_s, "pathology": first.pathology}
-    for name, window in (("window", DEFAULT_WINDOW_MM), ("all_doses", None)):
-        load = os.getloadavg()[0]
-        runs, cpu = [], []
-        for k in range(repeats):
-            c = time.process_time()
-            runs.append(dose_uncertainty(25.0, "exo", draws=draws, seed=seed + 1 + k,
-                                         window_mm=window))
-            cpu.append(time.process_time() - c)
-        out[name] = {"options": len(runs[0].options),
-                     "wall_s": statistics.median(r.wall_time_s for r in runs),
-                     "cpu_s": statistics.median(cpu), "load_average": load,
-                     "steps_s": {k: statistics.median(r.step_times_s[k] for r in runs)
-                                 for k in runs[0].step_times_s}}
-    out["best_option_mm"], out["nominal_option_mm"] = first.best_option_mm, first.nominal_option_mm
-    return out

@@ -330,9 +330,12 @@ def _uploaded_patient(digest: str, text: str, name: str):
     return load_patient_text(text, where=f"patient file {name}")
 
 
-def resolve_patient(req: PlanRequest):
+def request_patient(req: PlanRequest):
     """The PatientModel of a request: the uploaded file, an eye generated from refraction or
-    axial length (in memory), or the bundled emmetropic eye. Nothing is written to disk."""
+    axial length (in memory), or the bundled emmetropic eye (through
+    :func:`pineye.surgery.planning.resolve_patient`, the one loader of a patient argument,
+    as the command line's default). The form's fields are turned into a patient here; the
+    patient is loaded and its model choices applied there. Nothing is written to disk."""
     if req.patient_text is not None:
         digest = hashlib.sha256(req.patient_text.encode()).hexdigest()
         try:
@@ -446,7 +449,7 @@ def compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
 
 def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
     t = {"start": time.perf_counter()}
-    pm = resolve_patient(req)
+    pm = request_patient(req)
     t["patient"] = time.perf_counter()
     notes = []
     if req.measured is not None:
@@ -507,7 +510,8 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         t["hess"] = time.perf_counter()
     u = None
     if req.uncertainty and (req.procedure != "bilateral" or req.share is None):
-        from ..surgery.uncertainty import dose_uncertainty, format_uncertainty
+        from ..clinical.uncertainty import format_uncertainty
+        from ..surgery.uncertainty import dose_uncertainty
 
         rr = (dict(resect_cap_mm=req.resect_cap_mm, criterion=req.criterion)
               if req.procedure == "recess-resect" else {})
@@ -557,8 +561,8 @@ def _save(fig, fmt: str, dpi: int = 100) -> bytes:
 
 
 def uncertainty_png(u, dpi: int = 100) -> bytes:
-    """Probability of success vs dose (:func:`pineye.surgery.uncertainty.uncertainty_figure`)."""
-    from ..surgery.uncertainty import uncertainty_figure
+    """Probability of success vs dose (:func:`pineye.clinical.uncertainty.uncertainty_figure`)."""
+    from ..clinical.uncertainty import uncertainty_figure
 
     return _save(uncertainty_figure(u), "png", dpi)
 
