@@ -7,7 +7,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import add_pathology_flags, format_plan, format_simulation
+from ..records import to_json_text
+from .common import add_pathology_flags, format_plan, format_simulation, options_from_args
 from ..errors import InputError
 
 
@@ -59,17 +60,10 @@ def _procedure_flags(parser: argparse.ArgumentParser, default: str | None = "uni
 
 
 def _common_kwargs(args) -> dict:
-    """The keywords every plan-like call takes from the deviation flags (the calibration
-    file's tone, when one is given)."""
-    from ..surgery.planning import read_calibration
-
-    tone = None if args.calibration is None else read_calibration(args.calibration)[0]
+    """The keywords every plan-like call takes from the deviation flags: the muscle, the
+    patient, the cap and the model's options (one ModelOptions, :func:`options_from_args`)."""
     return dict(muscle=args.muscle, patient=args.patient, cap_mm=args.cap,
-                pulleys=args.pulleys, tone=tone,
-                pathology=getattr(args, "pathology", "comitant"),
-                force_law=getattr(args, "force_law", None),
-                objective=getattr(args, "objective", None),
-                paths=getattr(args, "paths", None))
+                options=options_from_args(args))
 
 
 def _procedure_kwargs(args) -> dict:
@@ -205,7 +199,7 @@ def cmd_hess(args) -> str:
                        inner_deg=args.inner, outer_deg=args.outer, grid_deg=args.grid,
                        **_common_kwargs(args), **kwargs)
     text = chart.to_json(indent=2)
-    require_finite(chart.to_dict(), "Hess chart")
+    require_finite(chart, "Hess chart")
     with writing(args.out, names, args.force) as tmp:  # all or nothing
         plot_hess(chart, tmp[names[0]], ("preop",))
         if chart.has_postop():
@@ -240,13 +234,8 @@ def cmd_procedure(args) -> str:
 def cmd_simulate(args) -> str:
     from ..surgery.planning import simulate
 
-    from ..options import ModelOptions
-
     s = simulate(args.recession, args.deviation, args.kind, muscle=args.muscle,
-                 patient=args.patient, cap_mm=args.cap,
-                 options=ModelOptions.from_mapping(
-                     {k: getattr(args, k, None) for k in ("pulleys", "calibration", "pathology",
-                                                         "force_law", "objective", "paths")}))
+                 patient=args.patient, cap_mm=args.cap, options=options_from_args(args))
     return s.to_json(indent=2) if args.json else format_simulation(s)
 
 
@@ -319,28 +308,20 @@ def plan_command(args) -> str:
                            **extra)
         extra_json, extra_text = decision_outputs(args, r)
         if args.json:
-            import json
-
-            return json.dumps({**r.to_dict(), **extra_json}, indent=2)
+            return to_json_text({**r.to_dict(), **extra_json}, indent=2)
         return format_procedure_plan(r) + extra_text
     from .decide import measured_plan
 
     p = measured_plan(args)  # the plan for the pathology fitted to --measurements, if given
     if p is None:
-        from ..options import ModelOptions
-
         p = plan(args.deviation, args.kind, muscle=args.muscle, patient=args.patient,
-                 cap_mm=args.cap, options=ModelOptions.from_mapping(
-                     {k: getattr(args, k, None) for k in ("pulleys", "calibration", "pathology",
-                                                         "force_law", "objective", "paths")}))
+                 cap_mm=args.cap, options=options_from_args(args))
     _, d, text = unilateral_outputs(p, lateral_deg=lateral)
 
     extra_json, extra_text = decision_outputs(args, p)
     if args.json:
-        import json
-
         d.update(extra_json)
-        return json.dumps(d, indent=2)
+        return to_json_text(d, indent=2)
     if d["two_muscle_alternatives"] and getattr(args, "_measurements", None) is not None:
         text += ("\n  (the two-muscle alternatives explain the measured primary deviation "
                  "alone, not the fitted field)")

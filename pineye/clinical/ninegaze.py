@@ -9,32 +9,57 @@ measure from :mod:`pineye.surgery.incomitance`.
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, field
 
 from ..checks import require_finite
+from ..records import Record
 from ..model.paths import paths_name
 from ..errors import InputError, SolverError
-from ..solvers.activation import DEFAULT_ALPHA
 from ..solvers.versions import (DEFAULT_LATERAL_DEG, InnervationCache, gaze_table, lateral_positions,
                                 nine_gaze_positions, version_angles)
 from ..surgery.cases import Case, case_from_plan, eyes_in_version, patient_label, unilateral_case
 from ..surgery.incomitance import Incomitance, IncomitanceReport, incomitance_for, lateral_incomitance
 from ..surgery.operations import Operation
-from ..surgery.planning import Plan, plan
+from ..options import ModelOptions, split_options
+from ..surgery.planning import Plan, model_keywords, plan
 from ..surgery.procedures import ProcedurePlan, plan_procedure
 
 
 @dataclass(frozen=True)
-class NineGaze:
-    """The nine-gaze table before and after surgery, with lateral incomitance."""
+class NineGaze(Record):
+    """The nine-gaze table before and after surgery, with lateral incomitance
+    (:func:`nine_gaze`). ``to_dict``/``to_json``: :mod:`pineye.records`.
+
+    Attributes:
+
+    - ``patient``, ``side`` ("right"/"left"), ``kind`` ("exo"/"eso"), ``deviation_pd``: the
+      primary deviation planned for (PD); ``procedure``: the surgery, in words;
+      ``operations``: the operations of the post-op table (dicts of eye, muscle, action,
+      amount_mm); ``fixing_eye``: "fellow" (it fixes each target).
+    - ``lateral_deg``, ``vertical_deg``: the gaze angles of the side and the up/down
+      positions (deg).
+    - ``preop``, ``postop``: the tables, one row per position (a
+      :class:`~pineye.solvers.versions.GazeDeviation`: horizontal and vertical in PD, + = exo and
+      the patient's eye hyper; torsion in deg, + = excyclo); ``postop`` None without
+      operations.
+    - ``incomitance_preop``, ``incomitance_postop``: the lateral
+      :class:`~pineye.surgery.incomitance.Incomitance` of each table (PD).
+    - ``max_innervation_residual_nm``: the largest torque the healthy twin's innervation QP
+      leaves at a target (N·m).
+    - ``notes``; ``pathology`` and ``pathology_detail``: what explains the deviation, in
+      words; ``force_law``, ``objective``, ``paths``: the model's choices.
+    - ``postop_band``: the +-1 SD band of the post-op table over drawn eyes (a
+      :class:`~pineye.surgery.uncertainty.NineGazeBand` as a dict; PD), None unless asked.
+    - ``target_misses``: the published field-of-gaze targets the table misses, one line
+      each, with the evidence that would decide it (:func:`field_target_misses`).
+    """
 
     patient: str
     side: str
     kind: str
     deviation_pd: float
     procedure: str
-    operations: list
+    operations: list[dict]
     fixing_eye: str
     lateral_deg: float
     vertical_deg: float
@@ -43,24 +68,14 @@ class NineGaze:
     incomitance_preop: Incomitance
     incomitance_postop: Incomitance | None
     max_innervation_residual_nm: float
-    notes: list = field(default_factory=list)
-    pathology: str = ""  # what explains the deviation (pineye.surgery.pathology)
+    notes: list[str] = field(default_factory=list)
+    pathology: str = ""
     pathology_detail: str = ""
     force_law: str = ""
-    objective: str = ""  # the activation objective (pineye.model.objective)
-    # +-1 SD band of the post-operative table over drawn eyes (uncertainty.NineGazeBand as
-    # a dict; ``uncertainty=True``), None otherwise
+    objective: str = ""
     postop_band: dict | None = None
-    paths: str = ""  # the muscle paths (pineye.model.paths)
-    # the published field-of-gaze targets this table misses, one line each, with the
-    # evidence that would decide it (field_target_misses); printed under the table
-    target_misses: list = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
+    paths: str = ""
+    target_misses: list[str] = field(default_factory=list)
 
 
 FIXING_EYE_NOTE = ("the fellow eye fixes each target; the table is the deviation of the "
@@ -109,7 +124,7 @@ def nine_gaze_for(case: Case, operations=(), *, procedure: str = "none",
         kind=case.kind,
         deviation_pd=case.deviation_pd,
         procedure=procedure,
-        operations=[dataclasses.asdict(op) for op in operations],
+        operations=[op.to_dict() for op in operations],
         fixing_eye="fellow",
         lateral_deg=float(positions[1].horizontal_deg),
         vertical_deg=float(positions[3].vertical_deg),
@@ -121,7 +136,7 @@ def nine_gaze_for(case: Case, operations=(), *, procedure: str = "none",
         notes=notes,
     )
     result = dataclasses.replace(result, target_misses=field_target_misses(result))
-    require_finite(result.to_dict(), "nine-gaze table", SolverError)
+    require_finite(result, "nine-gaze table", SolverError)
     return result
 
 
@@ -234,13 +249,9 @@ def field_target_misses(ng: NineGaze) -> list[str]:
 def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unilateral",
               recession_mm: float | None = None, lateral_deg: float = DEFAULT_LATERAL_DEG,
               vertical_deg: float | None = None, muscle: str | None = None, patient=None,
-              cap_mm: float | None = None, pulleys: str = "active",
-              alpha: float = DEFAULT_ALPHA, tone: float | None = None,
-              solver: str = "proxsuite", pathology: str = "comitant",
-              force_law: str | None = None, objective: str | None = None,
-              paths: str | None = None,
-              uncertainty: bool = False, draws: int = 1000, seed: int = 0,
-              **procedure_kwargs) -> NineGaze:
+              cap_mm: float | None = None, uncertainty: bool = False, draws: int = 1000,
+              seed: int = 0, options: ModelOptions | None = None,
+              **keywords) -> NineGaze:
     """The nine-gaze table for a deviation, before and after a planned procedure.
 
     procedure: "unilateral" (one-muscle recession; ``recession_mm`` overrides the planned
@@ -248,9 +259,15 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
     "recess-resect" (see :mod:`pineye.procedures`), or "none" (pre-operative only).
     uncertainty: add the post-operative table's +-1 SD band over ``draws`` drawn eyes
     (``seed``; :func:`pineye.surgery.uncertainty.nine_gaze_band`, the draws of
-    ``pineye plan --uncertainty``), for the doses of the table.
+    ``pineye plan --uncertainty``), for the doses of the table. ``options``: the model's
+    :class:`~pineye.options.ModelOptions`; its fields (pulleys, pathology, force_law,
+    objective, paths, tone, calibration, alpha, solver) may also be given as keywords,
+    which override it. The other ``keywords`` are the procedure's (fellow_patient, share,
+    resect_cap_mm, criterion: :func:`pineye.surgery.procedures.plan_procedure`).
     """
     nine_gaze_positions(lateral_deg, vertical_deg)  # the table's own arguments, first
+    opts, procedure_kwargs = split_options(options, keywords)
+    model = model_keywords(opts)
     from ..checks import choice
 
     choice(procedure, "procedure", ("unilateral", "bilateral", "recess-resect", "none"))
@@ -271,17 +288,12 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
         raise InputError(f"procedure 'none' charts the pre-operative field only: "
                          f"{', '.join(given)} would be ignored; give a procedure or drop them")
     if procedure == "none":
-        case = unilateral_case(deviation_pd, kind, muscle=muscle, patient=patient,
-                               pulleys=pulleys, alpha=alpha, tone=tone, solver=solver,
-                               pathology=pathology, force_law=force_law, objective=objective,
-                               paths=paths)
+        case = unilateral_case(deviation_pd, kind, muscle=muscle, patient=patient, **model)
         return nine_gaze_for(case, (), procedure="none", lateral_deg=lateral_deg,
                              vertical_deg=vertical_deg)
     result = plan_procedure(deviation_pd, kind, procedure, recession_mm=recession_mm,
-                            muscle=muscle, patient=patient, cap_mm=cap_mm, pulleys=pulleys,
-                            alpha=alpha, tone=tone, solver=solver, lateral_deg=lateral_deg,
-                            pathology=pathology, force_law=force_law,
-                            objective=objective, paths=paths, **procedure_kwargs)
+                            muscle=muscle, patient=patient, cap_mm=cap_mm,
+                            lateral_deg=lateral_deg, options=opts, **procedure_kwargs)
     ops = result.operations_performed()
     table = nine_gaze_for(result.case, ops, procedure=result.description,
                           lateral_deg=lateral_deg, vertical_deg=vertical_deg)
@@ -294,9 +306,7 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
         deviation_pd, kind, procedure=procedure, patient=patient, draws=draws, seed=seed,
         recession_mm=sum(op.amount_mm for op in mine if op.action == "recession"),
         resection_mm=sum(op.amount_mm for op in mine if op.action == "resection"),
-        lateral_deg=lateral_deg, vertical_deg=vertical_deg, pulleys=pulleys, alpha=alpha,
-        tone=tone, pathology=pathology, force_law=force_law, objective=objective,
-        paths=paths)
+        lateral_deg=lateral_deg, vertical_deg=vertical_deg, **model_keywords(opts, solver=False))
     return dataclasses.replace(table, postop_band=band.to_dict())
 
 

@@ -55,8 +55,6 @@ fitted carrier's F_max).
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -67,14 +65,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
+from ..options import ModelOptions, model_options
+from ..records import Record
 from ..solvers.result import TOLERANCES, SolverResult
 from .pathology import aligned_command
-from ..solvers.activation import DEFAULT_ALPHA, activation_tangent
+from ..solvers.activation import activation_tangent
 from ..solvers.equilibrium import equilibrium
 from ..solvers.versions import clinical_fick, listing_rotation_array
 from .measurements import MAX_PD, POSITIONS, Measurements, read_measurements
-from .pathology import (DEFAULT_PATHOLOGY, FORCE_RATIO_RANGE, PARETIC_RATIO_RANGE,
-                        check_pathology, pathological_muscle, with_force_ratio)
+from .pathology import (FORCE_RATIO_RANGE, PARETIC_RATIO_RANGE, pathological_muscle,
+                        with_force_ratio)
 
 MAX_CONDITION = 1e8
 MIN_SENSITIVITY_PD = 1e-3
@@ -158,7 +158,14 @@ def _command_tangents(abduction_rad, elevation_rad, acts, patient, alpha, tone):
 
 
 @dataclass(frozen=True)
-class PositionResidual:
+class PositionResidual(Record):
+    """One gaze position (``position``) of a :class:`MeasurementFit`: measured
+    (``measured_horizontal_pd``, ``measured_vertical_pd``, ``measured_torsion_deg``),
+    modelled (``model_horizontal_pd``, ``model_vertical_pd``, ``model_torsion_deg``) and
+    residual, model - measured (``residual_horizontal_pd``, ``residual_vertical_pd``,
+    ``residual_torsion_deg``) deviations; horizontal and vertical in PD (+ = exo, + = the
+    charted eye hyper), torsion in deg (+ = excyclo); None where not measured."""
+
     position: str
     measured_horizontal_pd: float
     measured_vertical_pd: float | None
@@ -172,33 +179,59 @@ class PositionResidual:
 
 
 @dataclass(frozen=True)
-class MeasurementFit:
+class MeasurementFit(Record):
+    """The pathology fitted to a measured field of gaze (:func:`fit_measurements`).
+    ``to_dict``/``to_json``: :mod:`pineye.records` (a non-finite condition number, from a
+    singular Hessian, is written as null).
+
+    Attributes:
+
+    - ``patient``; ``kind`` ("exo"/"eso"); ``muscle``: the operated muscle;
+      ``pathology_kind``: "comitant", "overacting" or "paretic"; ``pathology_muscle``: the
+      muscle whose F_max is fitted (None: comitant).
+    - ``parameters``: name -> fitted value, in the unit ``parameter_units`` gives (deg for
+      the comitant offsets, a dimensionless multiple for a force ratio); ``parameter_sd``:
+      name -> 1 SD in that unit (None when not estimable); ``fixed_parameters``: name -> the
+      value it was held at (not identified by the data).
+    - ``n_values``: measured values fitted; ``n_parameters``: parameters fitted;
+      ``rms_residual``: the RMS of model - measured (PD; deg for torsion);
+      ``condition_number``: of the scaled Gauss-Newton Hessian (dimensionless; module
+      docstring); ``min_sensitivity_pd``: the smallest sqrt((H_s)_jj), PD per typical step;
+      ``identifiable`` and ``identifiability``: the decision, as a flag and in words.
+    - ``converged``, ``iterations`` and ``status`` (a :class:`~pineye.errors.Status` name):
+      how the Gauss-Newton iteration ended.
+    - ``residuals``: one :class:`PositionResidual` per distance position;
+      ``near_not_fitted``: the near positions given (not fitted by the static model);
+      ``lateral_deg``, ``vertical_deg``: the gaze angles of the field (deg).
+    - ``recession_mm``: r* planned on the fitted pathology (mm of sclera; None if none);
+      ``notes``; ``wall_time_s`` (s).
+    """
+
     patient: str
-    kind: str  # "exo" / "eso"
-    muscle: str  # the operated muscle
-    pathology_kind: str  # comitant | overacting | paretic
-    pathology_muscle: str | None  # the muscle whose F_max is fitted (None: comitant)
-    parameters: dict  # name -> fitted value, in its unit
-    parameter_sd: dict  # name -> 1 SD in its unit (None when not estimable)
-    parameter_units: dict  # name -> unit
-    fixed_parameters: dict  # name -> the value it was fixed at (not identified by the data)
+    kind: str
+    muscle: str
+    pathology_kind: str
+    pathology_muscle: str | None
+    parameters: dict[str, float]
+    parameter_sd: dict[str, float | None]
+    parameter_units: dict[str, str]
+    fixed_parameters: dict[str, float]
     n_values: int
     n_parameters: int
-    rms_residual: float  # PD (degrees for torsion)
-    condition_number: float  # of the scaled Gauss-Newton Hessian (module docstring)
-    min_sensitivity_pd: float  # smallest sqrt((H_s)_jj): PD per typical step
+    rms_residual: float
+    condition_number: float
+    min_sensitivity_pd: float
     identifiable: bool
-    identifiability: str  # the decision, in words
+    identifiability: str
     converged: bool
     iterations: int
-    residuals: list
+    residuals: list[PositionResidual]
     near_not_fitted: list
     lateral_deg: float
     vertical_deg: float
-    recession_mm: float | None  # r* planned on the fitted pathology (primary gaze torque)
-    notes: list
+    recession_mm: float | None
+    notes: list[str]
     wall_time_s: float = 0.0
-    #: how the Gauss-Newton iteration ended: a :class:`~pineye.errors.Status` name
     status: str = "CONVERGED"
 
     def solver_result(self) -> SolverResult:
@@ -206,12 +239,6 @@ class MeasurementFit:
         units of ``parameter_units``), residual = the RMS residual (PD)."""
         return SolverResult(dict(self.parameters), int(Status[self.status]), self.iterations,
                             self.rms_residual)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
 
 
 def identifiability(Jw, steps):
@@ -240,26 +267,26 @@ def _as_measurements(measurements) -> Measurements:
     return read_measurements(measurements)
 
 
-def _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone, calibration,
-               solver, force_law, muscle=None, objective=None, paths=None):
+def _fit_field(measurements, kind, opts: ModelOptions, patient, muscle=None):
     """(MeasurementFit, PathologyModel, PatientModel, healthy ActivationResult, tone,
-    tone source, operated muscle, timings)."""
+    tone source, operated muscle, timings) for the model options ``opts``."""
     from ..solvers.versions import innervation, nine_gaze_positions
     from . import planning
 
     t0 = time.perf_counter()
     measurements = _as_measurements(measurements)
-    pathology = check_pathology(pathology)
+    pathology = opts.pathology
     params = KIND_PARAMETERS[pathology]
-    tone, tone_source = planning.resolve_tone(tone, calibration)
-    alpha, tone, solver = planning.check_solver_input(alpha, tone, solver)
+    tone, tone_source = planning.resolve_tone(opts.tone, opts.calibration)
+    alpha, tone, solver = planning.check_solver_input(opts.alpha, tone, opts.solver)
     primary = measurements.primary
     muscle = planning.check_pathology_input(abs(primary.horizontal_pd), kind, muscle)
     if (primary.horizontal_pd > 0) != (kind == "exo"):
         raise InputError(f"the primary measurement is {primary.horizontal_pd:+g} PD "
                          f"({'exo' if primary.horizontal_pd > 0 else 'eso'}tropia) but kind "
                          f"is {kind!r}")
-    pm = planning.resolve_patient(patient, pulleys, force_law, objective, paths)
+    pm = planning.resolve_patient(patient, opts.pulleys, opts.force_law, opts.objective,
+                                  opts.paths)
     side = float(pm.patient.side)
     positions = {g.name: g for g in nine_gaze_positions(measurements.lateral_deg,
                                                          measurements.vertical_deg)}
@@ -443,49 +470,46 @@ def _describe(params, x) -> str:
     return ", ".join(f"{q.name} {v * q.scale:.4g} {q.unit}" for q, v in zip(params, x))
 
 
-def fit_measurements(measurements, kind: str = "exo", *, pathology: str = DEFAULT_PATHOLOGY,
-                     patient=None, pulleys: str = "active", alpha: float = DEFAULT_ALPHA,
-                     tone=None, calibration=None, solver: str = "proxsuite",
-                     force_law: str | None = None,
-                     objective: str | None = None,
-                     paths: str | None = None) -> MeasurementFit:
-    """Fit ``pathology`` (comitant | overacting | paretic) to every distance position of
-    ``measurements`` (a :class:`~pineye.surgery.measurements.Measurements`, a CSV/JSON file
-    path, or a list of records), as the module docstring states."""
-    return _fit_field(measurements, kind, pathology, patient, pulleys, alpha, tone,
-                      calibration, solver, force_law, objective=objective, paths=paths)[0]
+def fit_measurements(measurements, kind: str = "exo", *, patient=None,
+                     options: ModelOptions | None = None, **option_keywords) -> MeasurementFit:
+    """Fit the options' ``pathology`` (comitant | overacting | paretic) to every distance
+    position of ``measurements`` (a :class:`~pineye.surgery.measurements.Measurements`, a
+    CSV/JSON file path, or a list of records), as the module docstring states. ``options``:
+    the model's :class:`~pineye.options.ModelOptions`; its fields may also be given as
+    keywords (pathology, pulleys, alpha, tone, calibration, solver, force_law, objective,
+    paths), which override it."""
+    return _fit_field(measurements, kind, model_options(options, **option_keywords),
+                      patient)[0]
 
 
 @dataclass(frozen=True)
-class MeasuredPlan:
-    """A plan for the pathology fitted to a measured field: the fit and the plan."""
+class MeasuredPlan(Record):
+    """A plan for the pathology fitted to a measured field (:func:`plan_measured`):
+    ``fit``, the :class:`MeasurementFit`, and ``plan``, the
+    :class:`~pineye.surgery.planning.Plan` on it (its ``deviation_pd`` is the measured
+    primary one). ``to_dict``: the plan's fields and ``measurement_fit``, the fit's."""
 
     fit: MeasurementFit
     plan: object  # pineye.surgery.planning.Plan
 
-    def to_dict(self) -> dict:
-        return {**self.plan.to_dict(), "measurement_fit": self.fit.to_dict()}
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
+    def record_items(self) -> dict:
+        return {**self.plan.record_items(), "measurement_fit": self.fit}
 
 
-def plan_measured(measurements, kind: str = "exo", *, pathology: str = DEFAULT_PATHOLOGY,
-                  muscle: str | None = None, patient=None, cap_mm: float | None = None,
-                  pulleys: str = "active", alpha: float = DEFAULT_ALPHA, tone=None,
-                  calibration=None, solver: str = "proxsuite",
-                  force_law: str | None = None,
-                  objective: str | None = None,
-                  paths: str | None = None) -> MeasuredPlan:
+def plan_measured(measurements, kind: str = "exo", *, muscle: str | None = None,
+                  patient=None, cap_mm: float | None = None,
+                  options: ModelOptions | None = None, **option_keywords) -> MeasuredPlan:
     """The one-muscle recession plan (as :func:`pineye.surgery.planning.plan`) for the
     pathology fitted to ``measurements`` (file path, Measurements or records) by
-    :func:`fit_measurements`; the plan's ``deviation_pd`` is the measured primary one."""
+    :func:`fit_measurements`; the plan's ``deviation_pd`` is the measured primary one.
+    ``options`` and the option keywords as in :func:`fit_measurements`."""
     from .operations import recession_cap_mm
     from . import planning
 
+    opts = model_options(options, **option_keywords)
     f, path, pm, act, tone, tone_source, muscle, t0 = _fit_field(
-        measurements, kind, pathology, patient, pulleys, alpha, tone, calibration, solver,
-        force_law, muscle, objective, paths)
+        measurements, kind, opts, patient, muscle)
+    alpha = opts.alpha
     cap = recession_cap_mm(muscle, cap_mm)
     primary = abs(_as_measurements(measurements).primary.horizontal_pd)
     steps = {"pathology": {"iterations": f.iterations, "wall_time_s": f.wall_time_s}}

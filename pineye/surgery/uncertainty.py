@@ -60,12 +60,13 @@ recession's :math:`D_{post}(r, x, \theta) = 0` (the post-operative horizontal de
 primary gaze, which the recession fit zeroes), each differentiated by the implicit function
 theorem — written as one Newton step from the converged solution, whose first derivative
 is the implicit one, so no loop is differentiated.
+
+This module computes; :mod:`pineye.clinical.uncertainty` presents (the table as text, the
+probability figure), and ``pineye bench`` times it.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -75,6 +76,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
+from ..options import ModelOptions, model_options
+from ..records import Record
 from ..model.innervation import composed_command
 from ..model.patient import MUSCLES
 from ..model.rotations import fick_from_rotation
@@ -268,7 +271,7 @@ _batched_gazes_own_position = jax.jit(jax.vmap(
 
 
 @dataclass(frozen=True)
-class DoseOutcome:
+class DoseOutcome(Record):
     """One candidate dose: the post-operative primary deviation over the draws (PD, + = exo)."""
 
     recession_mm: float
@@ -286,14 +289,33 @@ class DoseOutcome:
 
 
 @dataclass(frozen=True)
-class GradientTerm:
+class GradientTerm(Record):
     parameter: str
     sd: float  # SI (fraction or m)
     derivative_mm: float  # dr*/dtheta * 1 SD (mm per SD)
 
 
 @dataclass(frozen=True)
-class DoseUncertainty:
+class DoseUncertainty(Record):
+    """How certain a plan's dose is (:func:`dose_uncertainty`): the nominal eye's plan and
+    the outcome of each candidate dose over eyes drawn from the parameters' distributions,
+    each refitted to the measured deviation. ``to_dict``/``to_json``: :mod:`pineye.records`
+    (a statistic over no valid draw is NaN in memory and null in JSON).
+
+    Attributes: ``patient``, ``kind``, ``muscle``, ``deviation_pd`` (PD), ``cap_mm`` (mm);
+    ``distribution``: how the parameters are drawn; ``draws``, ``seed``, ``n_valid`` (draws
+    with a plan) and ``dropped`` (reason -> count); ``nominal_recession_mm``: r* of the
+    nominal eye (mm, exact); ``nominal_option_mm``: on the 0.5 mm grid; ``best_option_mm``
+    and ``best_differs``: the candidate dose with the most draws within 10 PD (then 5 PD),
+    and whether it differs from the nominal option; ``options``: one :class:`DoseOutcome` per candidate
+    dose (PD over the draws); ``recession_mean_sampled_mm``, ``recession_sd_sampled_mm``:
+    r* over the draws (mm); ``recession_sd_gradient_mm``: its first-order SD from the
+    gradient (mm); ``gradient``: the :class:`GradientTerm` of each parameter;
+    ``wall_time_s`` and ``step_times_s`` (s); ``procedure``, ``pathology``,
+    ``pathology_detail``, ``resection_mm`` (mm; recess-resect's split): what the options
+    are.
+    """
+
     patient: str
     kind: str
     muscle: str
@@ -330,12 +352,6 @@ class DoseUncertainty:
                 return o
         raise InputError(f"{recession_mm:g} mm is not one of the candidate doses "
                          f"({', '.join(f'{o.recession_mm:g}' for o in self.options)})")
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def to_json(self, **kw) -> str:
-        return json.dumps(self.to_dict(), **kw)
 
 
 # ----------------------------------------------------------------------------- public API
@@ -564,17 +580,24 @@ def _procedure_nominal(st: _Setting, resect_cap_mm, criterion, pulleys, force_la
 
 def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, draws=DEFAULT_DRAWS,
                      seed=DEFAULT_SEED, window_mm=DEFAULT_WINDOW_MM, cap_mm=None,
-                     pulleys: str = "active", alpha: float = DEFAULT_ALPHA, tone=None,
-                     calibration=None, gradient: bool = True,
-                     pathology: str = DEFAULT_PATHOLOGY, procedure: str = "unilateral",
-                     force_law: str | None = None, sd: dict | None = None,
-                     resect_cap_mm=None, criterion=None,
-                     objective: str | None = None,
-                     paths: str | None = None) -> DoseUncertainty:
+                     gradient: bool = True, procedure: str = "unilateral",
+                     sd: dict | None = None, resect_cap_mm=None, criterion=None,
+                     options: ModelOptions | None = None,
+                     **option_keywords) -> DoseUncertainty:
     """Each candidate dose's distribution of outcomes over ``draws`` drawn eyes (module
     docstring), for ``procedure`` ("unilateral", "bilateral", "recess-resect") with the
     plan's ``pathology``. ``sd``: SDs overriding data/sensitivity_parameters.csv (SI).
-    Raises InputError on bad input and NoSolutionError when the nominal eye has no plan."""
+    Raises InputError on bad input and NoSolutionError when the nominal eye has no plan.
+    ``options``: the model's :class:`~pineye.options.ModelOptions` (its fields may also be
+    given as keywords, which override it); the drawn eyes' QPs are solved in JAX, so its
+    solver must be the default, "proxsuite"."""
+    opts = model_options(options, **option_keywords)
+    if opts.solver != "proxsuite":
+        raise InputError(f"dose_uncertainty solves the drawn eyes' QPs in JAX (solver "
+                         f"'proxsuite'); solver {opts.solver!r} is not available here")
+    pulleys, alpha, tone, calibration = opts.pulleys, opts.alpha, opts.tone, opts.calibration
+    pathology, force_law, objective, paths = (opts.pathology, opts.force_law, opts.objective,
+                                              opts.paths)
     t_start = time.perf_counter()
     times = {}
     n, seed = check_draws(draws, seed)
@@ -688,7 +711,7 @@ class GazeBand:
 
 
 @dataclass(frozen=True)
-class NineGazeBand:
+class NineGazeBand(Record):
     """The nine-gaze table's +-1 SD band: the same drawn eyes as :func:`dose_uncertainty`
     (draws, seed), each with its pathology refitted, operated by the plan's doses."""
 
@@ -702,9 +725,6 @@ class NineGazeBand:
     dropped: dict
     distribution: str
     rows: list
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 # The mirror image of each nine-gaze position (right <-> left): where the fellow eye, the
@@ -771,115 +791,3 @@ def nine_gaze_band(deviation_pd: float, kind: str = "exo", *, recession_mm: floa
             for j, p in enumerate(positions)]
     return NineGazeBand(procedure, pathology, float(r), float(s_mm), n, seed, int(valid.sum()),
                         dropped, DISTRIBUTION, rows)
-
-
-# ----------------------------------------------------------------------------- output
-
-
-def format_uncertainty(u: DoseUncertainty) -> str:
-    """The probability table as ``pineye plan --uncertainty`` prints it."""
-    dev = "exotropia" if u.kind == "exo" else "esotropia"
-    other = "eso" if u.kind == "exo" else "exo"
-    drop = ", ".join(f"{k} {v}" for k, v in u.dropped.items() if v) or "none"
-    what = {"unilateral": f"{u.muscle} recession",
-            "bilateral": f"bilateral {u.muscle} recession (the dose in each eye)",
-            "recess-resect": f"{u.muscle} recession + {batch.ANTAGONIST[u.muscle]} resection "
-                             f"{u.resection_mm:g} mm (the plan's split)"}[u.procedure]
-    lines = [
-        f"  dose under uncertainty: {u.deviation_pd:g} PD {dev}, {what}, "
-        f"patient {u.patient}",
-        f"    {u.draws} drawn eyes (seed {u.seed}; {u.n_valid} used, dropped: {drop}): "
-        f"{u.distribution}",
-        f"    {'dose mm':>8} {'nominal':>8} {'mean':>7} {'SD':>6} {'5%':>7} {'95%':>7} "
-        f"{'P<=5PD':>7} {'P<=10PD':>8} {'over>10':>8} {'under>10':>9}",
-    ]
-    for o in u.options:
-        tag = ("  <- nominal" if o.recession_mm == u.nominal_option_mm else "") + (
-            "  <- best" if o.recession_mm == u.best_option_mm else "")
-        lines.append(
-            f"    {o.recession_mm:8.1f} {o.nominal_residual_pd:+8.2f} {o.mean_pd:+7.2f} "
-            f"{o.sd_pd:6.2f} {o.q05_pd:+7.2f} {o.q95_pd:+7.2f} {o.p_within_5:7.1%} "
-            f"{o.p_within_10:8.1%} {o.p_over_10:8.1%} {o.p_under_10:9.1%}{tag}")
-    lines.append(f"    pathology: {u.pathology_detail}; 'nominal' = the plan's eye")
-    if u.procedure == "bilateral":
-        lines.append("    both eyes: the fellow eye is the drawn eye's mirror image (the plan's "
-                     "assumption), each carrying half the deviation angle")
-    lines.append(f"    post-operative primary deviation in PD (+ exo / - eso); over = consecutive "
-                 f"{other}tropia beyond {OVERCORRECTION_PD:g} PD")
-    if u.best_differs:
-        lines.append(f"    the option most likely to succeed ({u.best_option_mm:.1f} mm) DIFFERS "
-                     f"from the nominal plan ({u.nominal_option_mm:.1f} mm)")
-    else:
-        lines.append(f"    the nominal option ({u.nominal_option_mm:.1f} mm) is also the one most "
-                     "likely to succeed (P within 10 PD, then within 5 PD)")
-    lines.append(f"    r*: nominal {u.nominal_recession_mm:.2f} mm; over the draws mean "
-                 f"{u.recession_mean_sampled_mm:.2f} mm, SD {u.recession_sd_sampled_mm:.3f} mm "
-                 f"(sampled) vs {u.recession_sd_gradient_mm:.3f} mm (first order, implicit "
-                 "gradients)")
-    if u.gradient:
-        lines.append("    dr*/dtheta x 1 SD (mm): " + ", ".join(
-            f"{g.parameter} {g.derivative_mm:+.3f}" for g in u.gradient))
-    lines.append(f"    ({u.wall_time_s * 1e3:.0f} ms)")
-    return "\n".join(lines)
-
-
-def uncertainty_figure(u: DoseUncertainty):
-    """Probability vs dose as a matplotlib ``Figure``: within 5 PD, within 10 PD,
-    over-correction beyond 10 PD."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.4, 4.0), layout="constrained")
-    ax = fig.subplots()
-    d = [o.recession_mm for o in u.options]
-    ax.plot(d, [o.p_within_10 for o in u.options], "o-", label="|dev| <= 10 PD (success)")
-    ax.plot(d, [o.p_within_5 for o in u.options], "s-", label="|dev| <= 5 PD")
-    ax.plot(d, [o.p_over_10 for o in u.options], "^-", color="tab:red",
-            label="over-correction > 10 PD")
-    ax.axvline(u.nominal_option_mm, color="grey", ls="--", label="nominal option")
-    if u.best_differs:
-        ax.axvline(u.best_option_mm, color="tab:green", ls=":", label="best option")
-    ax.set_xlabel(f"{u.muscle} recession (mm, 0.5 mm grid)")
-    ax.set_ylabel("probability")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"{u.deviation_pd:g} PD {'exo' if u.kind == 'exo' else 'eso'}tropia, "
-                 f"{u.n_valid} drawn eyes (seed {u.seed})", fontsize=9)
-    ax.legend(fontsize=7)
-    return fig
-
-
-def plot_uncertainty(u: DoseUncertainty, path, force: bool = False):
-    """Write :func:`uncertainty_figure` as an image (PNG), by the output rule
-    (:func:`pineye.outputs.save_figure`)."""
-    from ..outputs import save_figure
-
-    return save_figure(uncertainty_figure(u), path, force, "uncertainty plot", dpi=130)
-
-
-def measure_speed(draws: int = DEFAULT_DRAWS, seed: int = DEFAULT_SEED, repeats: int = 3) -> dict:
-    """Wall times (s) of :func:`dose_uncertainty` for 25 PD exotropia on the bundled eye
-    (the plan's default pathology): the first call (JIT compilation included), then the
-    median of ``repeats`` warm calls with the default window and with every grid dose (0.5 mm
-    to the cap), each with its CPU time (s, this process; less sensitive than the wall time
-    to other processes) and the 1-minute load average before it. For the benchmark."""
-    import os
-    import statistics
-
-    t0 = time.perf_counter()
-    first = dose_uncertainty(25.0, "exo", draws=draws, seed=seed, window_mm=None)
-    first_s = time.perf_counter() - t0
-    out = {"draws": draws, "first_call_s": first_s, "pathology": first.pathology}
-    for name, window in (("window", DEFAULT_WINDOW_MM), ("all_doses", None)):
-        load = os.getloadavg()[0]
-        runs, cpu = [], []
-        for k in range(repeats):
-            c = time.process_time()
-            runs.append(dose_uncertainty(25.0, "exo", draws=draws, seed=seed + 1 + k,
-                                         window_mm=window))
-            cpu.append(time.process_time() - c)
-        out[name] = {"options": len(runs[0].options),
-                     "wall_s": statistics.median(r.wall_time_s for r in runs),
-                     "cpu_s": statistics.median(cpu), "load_average": load,
-                     "steps_s": {k: statistics.median(r.step_times_s[k] for r in runs)
-                                 for k in runs[0].step_times_s}}
-    out["best_option_mm"], out["nominal_option_mm"] = first.best_option_mm, first.nominal_option_mm
-    return out

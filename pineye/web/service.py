@@ -14,7 +14,6 @@ import argparse
 import base64
 import hashlib
 import io
-import json
 import math
 import threading
 import time
@@ -26,6 +25,7 @@ import numpy as np
 
 # --- the library (today's module layout; issue 10 moves these: fix the imports here only)
 from ..checks import require_finite
+from ..records import to_json_text
 from ..cli import clinical as _cli_clinical
 from ..cli import decide as _cli_decide
 from ..cli import run as _cli
@@ -330,9 +330,12 @@ def _uploaded_patient(digest: str, text: str, name: str):
     return load_patient_text(text, where=f"patient file {name}")
 
 
-def resolve_patient(req: PlanRequest):
+def request_patient(req: PlanRequest):
     """The PatientModel of a request: the uploaded file, an eye generated from refraction or
-    axial length (in memory), or the bundled emmetropic eye. Nothing is written to disk."""
+    axial length (in memory), or the bundled emmetropic eye (through
+    :func:`pineye.surgery.planning.resolve_patient`, the one loader of a patient argument,
+    as the command line's default). The form's fields are turned into a patient here; the
+    patient is loaded and its model choices applied there. Nothing is written to disk."""
     if req.patient_text is not None:
         digest = hashlib.sha256(req.patient_text.encode()).hexdigest()
         try:
@@ -446,7 +449,7 @@ def compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
 
 def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
     t = {"start": time.perf_counter()}
-    pm = resolve_patient(req)
+    pm = request_patient(req)
     t["patient"] = time.perf_counter()
     notes = []
     if req.measured is not None:
@@ -457,6 +460,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
                      "of the nine-position table.")
     if req.procedure == "unilateral":
         p, report, plan_json, text = _plan_unilateral(req, pm)
+        planned = p
         ops = (Operation("patient", p.muscle, "recession",
                                      float(p.rounded_recession_mm)),)
         case = case_from_plan(p, pm)
@@ -475,9 +479,9 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
                                        criterion=req.criterion)}[req.procedure]
         r = _procedures.plan_procedure(req.deviation_pd, req.kind, req.procedure, patient=pm,
                                        cap_mm=req.cap_mm, lateral_deg=DEFAULT_LATERAL_DEG,
-                                       **req.model_kwargs(),
+                                       options=req.model_options(),
                                        **{k: v for k, v in extra.items() if v is not None})
-        plan_json = r.to_dict()
+        plan_json, planned = r.to_dict(), r
         text = _procedures.format_procedure_plan(r)
         ops, case, description = r.operations_performed(), r.case, r.description
         doses = [(f"{d.muscle} {d.action} ({d.eye} eye, {d.side})", d.rounded_mm, d.exact_mm,
@@ -489,7 +493,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         if clinical:  # the one-muscle curve for reference: what one recession alone leaves
             try:
                 p = _planning.plan(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm,
-                                   **req.model_kwargs())
+                                   options=req.model_options())
                 dose = _dose_response(
                     p, pm, None,
                     f"for reference: one-muscle {p.muscle} recession alone, {pm.side} eye "
@@ -506,13 +510,14 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         t["hess"] = time.perf_counter()
     u = None
     if req.uncertainty and (req.procedure != "bilateral" or req.share is None):
-        from ..surgery.uncertainty import dose_uncertainty, format_uncertainty
+        from ..clinical.uncertainty import format_uncertainty
+        from ..surgery.uncertainty import dose_uncertainty
 
         rr = (dict(resect_cap_mm=req.resect_cap_mm, criterion=req.criterion)
               if req.procedure == "recess-resect" else {})
         u = dose_uncertainty(req.deviation_pd, req.kind, patient=pm, cap_mm=req.cap_mm,
                              draws=UNCERTAINTY_DRAWS, procedure=req.procedure,
-                             **req.model_kwargs(), **rr)
+                             options=req.model_options(), **rr)
         plan_json = dict(plan_json, uncertainty=u.to_dict())
         text += "\n" + format_uncertainty(u)
         t["uncertainty"] = time.perf_counter()
@@ -520,7 +525,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
         notes.append(UNCERTAINTY_TWO_MUSCLE)
     else:
         notes.append(UNCERTAINTY_NOTICE)
-    require_finite(plan_json, "plan")
+    require_finite(planned, "plan")  # in memory: to_dict writes a non-finite number as null
     keys = list(t)
     timings = {k: (t[k] - t[prev]) * 1e3 for prev, k in zip(keys, keys[1:])}
     return PlanResult(request=req, patient=patient_label(pm), side=pm.side,
@@ -537,7 +542,7 @@ def plan_from_form(form, upload=None, clinical: bool = True) -> PlanResult:
 
 def plan_json_text(result: PlanResult) -> str:
     """The plan as ``pineye plan --json`` prints it."""
-    return json.dumps(result.plan_json, indent=2)
+    return to_json_text(result.plan_json, indent=2)
 
 
 # ----------------------------------------------------------------------------- figures
@@ -556,8 +561,8 @@ def _save(fig, fmt: str, dpi: int = 100) -> bytes:
 
 
 def uncertainty_png(u, dpi: int = 100) -> bytes:
-    """Probability of success vs dose (:func:`pineye.surgery.uncertainty.uncertainty_figure`)."""
-    from ..surgery.uncertainty import uncertainty_figure
+    """Probability of success vs dose (:func:`pineye.clinical.uncertainty.uncertainty_figure`)."""
+    from ..clinical.uncertainty import uncertainty_figure
 
     return _save(uncertainty_figure(u), "png", dpi)
 
