@@ -120,11 +120,15 @@ def test_six_default_plans_replayed_in_opensim(default_eye):
     for kind, dev in PLANS:
         p = plan(dev, kind)
         assert p.pathology == "comitant" and p.force_law == "lti" and p.pulleys == "active"
-        a = np.array([p.patient_activations[m] for m in MUSCLES])
+        aligned = np.array([p.patient_activations[m] for m in MUSCLES])
+        unoperated = np.array([p.preop_activations[m] for m in MUSCLES])
         mask = np.eye(6)[MUSCLES.index(p.muscle)]
         for r_mm, shipped in ((0.0, p.deviation_pd * (1 if kind == "exo" else -1)),
                               (p.recession_mm, p.residual.horizontal_pd),
                               (p.rounded_recession_mm, p.rounded_residual.horizontal_pd)):
+            # before surgery the eye holds its unoperated command (the cyclovertical share of
+            # its own position), after it the aligned eye's, as the plan does
+            a = unoperated if r_mm == 0.0 else aligned
             eye_p = recessed(pm.patient, jnp.asarray(mask), r_mm * 1e-3)
             q0 = coordinates_from_clinical(np.radians((math.degrees(math.atan(shipped / 100)), 0, 0)))
             q_same = pineye_fick_equilibrium(eye_p, a, q0)

@@ -42,8 +42,7 @@ def with_insertion(patient, muscle_mask, point):
     segment to the new insertion). :func:`held_at` keeps a path where it was held."""
     i = jnp.argmax(muscle_mask)
     move = muscle_mask[:, None] * (point - patient.insertion[i])[None, :]
-    return patient.replace(insertion=patient.insertion + move,
-                           path_anchor=patient.path_anchor + move)
+    return patient.replace(insertion=patient.insertion + move)
 
 
 def held_at(patient, unoperated):
@@ -62,7 +61,7 @@ def held_at(patient, unoperated):
         q = insertion - patient.globe_centre
         return arc_length(patient.semi_axes, u, v, jnp.arctan2(jnp.dot(q, v), jnp.dot(q, u)))
 
-    return patient.replace(path_anchor=anchor, held_arc=jax.vmap(arc)(
+    return patient.replace(anchor_offset=anchor - patient.insertion, held_arc=jax.vmap(arc)(
         anchor, patient.pulley, patient.insertion))
 
 

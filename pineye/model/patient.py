@@ -86,9 +86,10 @@ class Patient:
     origin: jax.Array  # (6, 3) m
     pulley: jax.Array  # (6, 3) m
     insertion: jax.Array  # (6, 3) m
-    # where each straight path leaves the globe (globe frame, m): the insertion, unless
-    # a study holds a recessed path where it was (pineye.model.insertions.held_at)
-    path_anchor: jax.Array  # (6, 3) m
+    # (6, 3) m, globe frame: where each straight path leaves the globe minus its insertion
+    # (:attr:`path_anchor`); zero, so that the path follows its insertion wherever it is
+    # put, unless a study holds a recessed path where it was (insertions.held_at)
+    anchor_offset: jax.Array
     # (6,) m: the arc along the sclera from the anchor to the insertion a held path loses
     # (0 unless held_at holds a recessed path)
     held_arc: jax.Array
@@ -106,6 +107,12 @@ class Patient:
     # the muscle paths, "straight" or "wrapped" (pineye.model.paths): a static field, so a
     # compiled function is traced once per choice
     paths: str = field(default="straight", metadata=dict(static=True))
+
+    @property
+    def path_anchor(self) -> jax.Array:
+        """(6, 3) m, globe frame: where each straight path leaves the globe, the insertion
+        plus ``anchor_offset`` (the insertion itself unless a path is held)."""
+        return self.insertion + self.anchor_offset
 
     def replace(self, **changes) -> "Patient":
         return dataclasses.replace(self, **changes)
@@ -424,7 +431,7 @@ def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthC
         origin=origin,
         pulley=pulley,
         insertion=insertion,
-        path_anchor=insertion,
+        anchor_offset=jnp.zeros((6, 3)),
         held_arc=jnp.zeros(6),
         f_max=jnp.asarray([m.f_max_n for m in spec.muscles]),
         optimal_fibre_length=l_opt,

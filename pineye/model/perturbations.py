@@ -105,7 +105,7 @@ def perturbed_patient(patient: Patient, deltas, operated_mask, antagonist_mask) 
     c = patient.globe_centre
     p = patient.replace(semi_axes=patient.semi_axes * scale,
                         insertion=c + (patient.insertion - c) * scale,
-                        path_anchor=c + (patient.path_anchor - c) * scale)
+                        anchor_offset=patient.anchor_offset * scale)
     p = recessed(p, operated_mask, insertion_ap)  # + = posterior along the (scaled) sclera
     return p.replace(
         pulley=p.pulley.at[:, 1].add(operated_mask * pulley_y),

@@ -122,7 +122,10 @@ class Plan(Record):
       ``innervation_vertical_offset_deg``: the comitant command's abduction (exo +) and
       elevation (hyper +) offsets (deg; 0 otherwise; the vertical one is fitted only from a
       measured field); ``patient_activations``: muscle -> the command the patient's eye
-      receives in primary gaze once aligned (activation).
+      receives in primary gaze once aligned (activation); ``preop_activations``: the
+      command it receives before surgery (comitant: the horizontal recti's for primary gaze
+      + offset, the cyclovertical muscles' for its own position, :mod:`pineye.model.innervation`;
+      a strength pathology: the same as ``patient_activations``).
     - ``force_law``, ``objective``, ``paths``: the model's muscle force law, activation
       objective and muscle paths (:mod:`pineye.model.forcelaw`, ``objective``, ``paths``).
     """
@@ -161,6 +164,7 @@ class Plan(Record):
     innervation_vertical_offset_deg: float = 0.0
     objective: str = ""
     paths: str = ""
+    preop_activations: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -808,6 +812,7 @@ def _assemble_plan(pm, act, path, muscle, kind, deviation_pd, cap, *, alpha, ton
         innervation_offset_deg=math.degrees(path.offset_rad),
         innervation_vertical_offset_deg=math.degrees(path.vertical_offset_rad),
         patient_activations={m: float(a) for m, a in zip(MUSCLES, path.activations)},
+        preop_activations={m: float(a) for m, a in zip(MUSCLES, path.unoperated_activations)},
         force_law=force_law_name(pm.patient),
         objective=objective_name(pm.patient),
         paths=paths_name(pm.patient),
