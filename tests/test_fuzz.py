@@ -568,20 +568,25 @@ ENTITY_FILES = {
 }
 
 
-def _mutated(site_index: int, mutation: str, structural: str | None, element_index: int):
+def _mutated(site_index: int, mutation: str, structural: str | None, element_index: int,
+             big: str = ""):
+    """The reference file with every number of one numeric attribute (the site) replaced by
+    the mutation's value (``big`` for "big": the value lands on the site it names)."""
     root = ET.fromstring(REFERENCE_XML)
     ET.register_namespace("pineye", NS)
     sites = _numeric_sites(root)
     el, attr = sites[site_index % len(sites)]
     n = len(el.get(attr).split())
     value = {"nan": "nan", "inf": "inf", "-inf": "-inf", "negative": "-0.012",
-             "huge": "1e300", "zero": "0", "tiny": "1e-300", "text": "abc"}[mutation]
+             "huge": "1e300", "zero": "0", "tiny": "1e-300", "text": "abc", "big": big}[mutation]
     el.set(attr, " ".join([value] * n))
+    present = True
     if structural is not None:
         children = list(root)
         child = children[element_index % len(children)]
         if structural == "remove":
             root.remove(child)
+            present = any(e is el for e in root.iter())  # the site may have gone with it
         elif structural == "duplicate":
             root.append(child)
         elif structural == "pulley_at_centre":
@@ -592,7 +597,7 @@ def _mutated(site_index: int, mutation: str, structural: str | None, element_ind
             for p in root.iter(f"{{{NS}}}origin"):
                 p.set("xyz", "0 0 0")
                 break
-    return ET.tostring(root, encoding="unicode"), f"{el.tag}@{attr}={value}", n
+    return ET.tostring(root, encoding="unicode"), f"{el.tag}@{attr}={value[:12]}", present
 
 
 ENTITY_FILES.update({
@@ -622,26 +627,26 @@ def test_mutated_patient_files(site, mutation, structural, element, then, big):
         text, what = ENTITY_FILES[structural], f"entities: {structural}"
         refuse = True if structural != "xinclude" else None
     else:
-        text, what, _ = _mutated(site, "zero" if mutation == "big" else mutation,
-                                 None if structural == "pulley_at_origin" else structural,
-                                 element)
-        if mutation == "big":
-            text = text.replace('"0"', f'"{big}"', 1)
-            what = what.replace("=0", f"={big[:12]}")
+        text, what, present = _mutated(site, mutation,
+                                       None if structural == "pulley_at_origin" else structural,
+                                       element, big)
         if structural == "pulley_at_origin":  # the LR pulley at its origin
-            root = ET.fromstring(REFERENCE_XML)
+            root = ET.fromstring(text)
             lr = next(m for m in root.iter(f"{{{NS}}}muscle") if m.get("name") == "LR")
             lr.find(f"{{{NS}}}pulley").set("xyz", lr.find(f"{{{NS}}}origin").get("xyz"))
             text = ET.tostring(root, encoding="unicode")
         what += f" {structural or ''}"
-        refuse = True if (mutation in REFUSED_MUTATIONS or (mutation == "big" and big in (
-            "1e999", "-1e999", "0x1p3", "1_000"))
-            or structural in ("pulley_at_centre", "origin_at_centre", "pulley_at_origin")
-            or (mutation in ("huge", "tiny") and ("f_max" in what or "slack" in what
-                                                  or "fibre" in what))) else None
-        # a mutation of a name-only attribute (inertia, mass of a fixed link) may be harmless
-        if "inertia" in what or "rpy" in what or "mass" in what:
-            refuse = None
+        # Not a finite number in the syntax of XML Schema (1e-400 is one: it reads as 0):
+        # refused wherever it stands. A finite value may be harmless where the static model
+        # does not look (inertia, the orientation of a fixed link, the globe's mass).
+        not_a_number = mutation in REFUSED_MUTATIONS or (mutation == "big" and big != "1e-400")
+        harmless_site = "inertia" in what or "rpy" in what or "mass" in what
+        refuse = True if ((present and not_a_number)
+                          or structural in ("pulley_at_centre", "origin_at_centre",
+                                            "pulley_at_origin")
+                          or (present and mutation in ("huge", "tiny") and not harmless_site
+                              and ("f_max" in what or "slack" in what or "fibre" in what))
+                          ) else None
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / "mutated.urdf"
         f.write_text(text)

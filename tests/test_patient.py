@@ -107,6 +107,26 @@ def test_not_a_number():
         load(TEXT.replace('f_max="1.471"', 'f_max="strong"'))
 
 
+@pytest.mark.parametrize("value", ["1_000", "0x1p3", " 1e999", "1e9999", "abc"])
+def test_numbers_only_in_the_xml_syntax(value):
+    # Python's float() reads "1_000" as 1000; XML Schema numbers have no underscores.
+    with pytest.raises(PatientFileError, match="k_linear=.*is not (a number|finite)"):
+        load(TEXT.replace('k_linear="0.002225"', f'k_linear="{value}"'))
+
+
+@pytest.mark.parametrize("attr, value", [("ixy", "1e999"), ("ixy", "0x1p3"), ("ixx", "abc"),
+                                         ("iyz", "nan"), ("izz", "1_000")])
+def test_urdf_numbers_pinocchio_would_read_as_zero_are_refused(attr, value, capfd):
+    # urdfdom prints "inertia element ixy is not a valid double" and goes on with 0.
+    old = re.search(f'{attr}="[^"]*"', TEXT).group(0)
+    with pytest.raises(PatientFileError, match=f"<inertia> {attr}: (expected 1 finite numbers|.* is not a list of numbers)"):
+        load(TEXT.replace(old, f'{attr}="{value}"', 1))
+    rpy = TEXT.replace('rpy="0 0 0"', 'rpy="0 abc 0"', 1)
+    with pytest.raises(PatientFileError, match="<origin> rpy: .* is not a list of numbers"):
+        load(rpy)
+    assert "not a valid double" not in capfd.readouterr().err  # refused before Pinocchio
+
+
 def test_unreadable_file(tmp_path):
     with pytest.raises(PatientFileError, match="does not exist"):
         load_patient(tmp_path / "nope.urdf")

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import xml.etree.ElementTree as ET
 from xml.sax.saxutils import escape
 from dataclasses import dataclass, field
@@ -177,9 +178,23 @@ class PatientModel:
 # ----------------------------------------------------------------------------- reading
 
 
+# A number as XML Schema writes one (``xs:double``: digits, an optional fraction and exponent)
+# or a non-finite word that is then refused as such. Python's float() also reads "1_000" and
+# surrounding blanks, which no URDF reader accepts.
+_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
+                     r"|[+-]?(?:inf|infinity|nan)", re.IGNORECASE)
+
+
+def _number(token: str) -> float:
+    """float(token) for a token in the syntax above; ValueError otherwise."""
+    if not _NUMBER.fullmatch(token):
+        raise ValueError(f"not a number: {token!r}")
+    return float(token)
+
+
 def _floats(text: str | None, n: int, what: str) -> np.ndarray:
     try:
-        vals = np.array([float(t) for t in (text or "").split()], dtype=float)
+        vals = np.array([_number(t) for t in (text or "").split()], dtype=float)
     except ValueError:
         raise PatientFileError(f"{what}: {text!r} is not a list of numbers") from None
     if vals.shape != (n,) or not np.all(np.isfinite(vals)):
@@ -194,7 +209,7 @@ def _attr_float(el: ET.Element, name: str, what: str, default: float | None = No
             raise PatientFileError(f"{what}: missing attribute {name!r}")
         return default
     try:
-        value = float(raw)
+        value = _number(raw.strip())
     except ValueError:
         raise PatientFileError(f"{what}: {name}={raw!r} is not a number") from None
     if not math.isfinite(value):
@@ -213,6 +228,32 @@ def _pulley_gain(p: ET.Element, what: str) -> float:
     if not lo <= gain <= hi:
         raise PatientFileError(f"{what}: pulley gain must be in [{lo:g}, {hi:g}], got {gain:g}")
     return gain
+
+
+# The numeric attributes of the standard URDF elements (ROS URDF XML specification) and how
+# many numbers each holds. Pinocchio's URDF parser (urdfdom) reports a value it cannot read on
+# standard error and goes on with 0, so the loader checks them first.
+URDF_NUMBERS = {
+    "origin": {"xyz": 3, "rpy": 3}, "mass": {"value": 1},
+    "inertia": dict.fromkeys(("ixx", "ixy", "ixz", "iyy", "iyz", "izz"), 1),
+    "axis": {"xyz": 3}, "limit": dict.fromkeys(("lower", "upper", "effort", "velocity"), 1),
+    "dynamics": dict.fromkeys(("damping", "friction"), 1), "box": {"size": 3},
+    "cylinder": dict.fromkeys(("radius", "length"), 1), "sphere": {"radius": 1},
+    "mesh": {"scale": 3}, "color": {"rgba": 4},
+    "mimic": dict.fromkeys(("multiplier", "offset"), 1),
+    "safety_controller": dict.fromkeys(("soft_lower_limit", "soft_upper_limit", "k_position",
+                                        "k_velocity"), 1),
+    "calibration": dict.fromkeys(("rising", "falling"), 1),
+}
+
+
+def _check_urdf_numbers(root: ET.Element, where: str) -> None:
+    """Every numeric attribute of a standard URDF element holds its count of finite numbers
+    (PatientFileError naming the element and attribute otherwise)."""
+    for el in root.iter():
+        for name, n in URDF_NUMBERS.get(el.tag, {}).items():  # namespaced tags: none
+            if el.get(name) is not None:
+                _floats(el.get(name), n, f"{where}: <{el.tag}> {name}")
 
 
 def _fixed_link_offsets(root: ET.Element) -> dict[str, np.ndarray]:
@@ -239,6 +280,7 @@ def parse_patient_xml(text: str, where: str = "patient file") -> PatientSpec:
         raise PatientFileError(f"{where}: the root element must be <robot>, got <{root.tag}>")
     if root.find("link[@name='globe']") is None:
         raise PatientFileError(f"{where}: no <link name='globe'> (the rotating eye)")
+    _check_urdf_numbers(root, where)
 
     pat = root.find(_P + "patient")
     side = pat.get("side", "right") if pat is not None else "right"
