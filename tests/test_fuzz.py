@@ -1302,11 +1302,33 @@ def test_invariants(which, kind, d1, step, force_law, pathology, left_eye_file):
                 _surface="invariant: more deviation, more recession")
 
 
-def test_hill_plan_beyond_the_models_range_is_refused():
+def test_hill_plan_beyond_the_models_range_is_refused_or_grows():
     """96 PD of exotropia under the Hill law once needed less recession than 65 PD (14.54
-    against 14.69 mm): the dose-response check refuses it, naming the model's range."""
+    against 14.69 mm): beyond the cap the dose-response check refuses a reversed dose, naming
+    the model's range; a dose it does not refuse grows with the deviation."""
+    try:
+        r96 = pineye.plan(96.0, "exo", force_law="hill").recession_mm
+    except NoSolutionError as exc:
+        assert exc.reason == "dose_response_reversed" and "beyond this model's range" in str(exc)
+        return
+    assert r96 > pineye.plan(65.0, "exo", force_law="hill").recession_mm
+
+
+def test_the_dose_response_check_refuses_a_dose_that_needs_no_more(patient_model):
+    """check_dose_response on a plan whose recession over-corrects one more PD of deviation
+    (the 60 PD plan given 3 mm more: 61 PD then needs less recession) refuses it."""
+    import dataclasses
+
+    from pineye.surgery.planning import check_dose_response, healthy_activations
+
+    result = pineye.plan(60.0, "exo", patient=patient_model)
+    act = healthy_activations(patient_model, alpha=result.alpha, tone=result.tone)
+    check_dose_response(patient_model, act, result, "comitant", alpha=result.alpha,
+                        tone=result.tone, solver="proxsuite")  # the plan's own dose: kept
+    reversed_ = dataclasses.replace(result, recession_mm=result.recession_mm + 3.0)
     with pytest.raises(NoSolutionError, match="beyond this model's range") as info:
-        pineye.plan(96.0, "exo", force_law="hill")
+        check_dose_response(patient_model, act, reversed_, "comitant", alpha=result.alpha,
+                            tone=result.tone, solver="proxsuite")
     assert info.value.reason == "dose_response_reversed"
 
 
