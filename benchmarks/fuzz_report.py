@@ -2,7 +2,8 @@
 
     python benchmarks/fuzz_report.py                 # the full run: 10,000 inputs
     python benchmarks/fuzz_report.py --subset        # the default suite's subset
-    python benchmarks/fuzz_report.py --timeout 60 --json fuzz.json
+    python benchmarks/fuzz_report.py -k test_mutated_patient_files  # one test's surfaces
+    python benchmarks/fuzz_report.py --timeout 900 --json fuzz.json
 
 The table has one row per surface (a public function, a command, the input or output rule
 of a reader or writer, an invariant): inputs, OK, clear error, and each fault class (foreign
@@ -51,7 +52,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--examples", type=int, default=None,
                         help="inputs in all (default: the full run's 10,000)")
-    parser.add_argument("--timeout", type=float, default=120.0, help="per-call timeout, s")
+    parser.add_argument("--timeout", type=float, default=None,
+                        help="per-call timeout, s (default: the suite's 600 s, which a first "
+                             "compile on a loaded machine stays under)")
     parser.add_argument("--json", type=Path, help="also write the counts here")
     parser.add_argument("-k", dest="select", help="pytest -k expression (a subset of tests)")
     parser.add_argument("--subset", action="store_true",
@@ -59,10 +62,14 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.examples is not None and not 1 <= args.examples <= 10_000_000:
         parser.error("--examples must be between 1 and 10,000,000")
+    if args.timeout is not None and not 1.0 <= args.timeout <= 86_400.0:
+        parser.error("--timeout must be between 1 and 86,400 s")
     with tempfile.TemporaryDirectory() as d:
         tally = Path(d) / "tally.json"
-        env = dict(os.environ, PINEYE_FUZZ_TIMEOUT=str(args.timeout),
-                   PINEYE_FUZZ_TALLY=str(tally), PINEYE_FUZZ_FULL="0" if args.subset else "1")
+        env = dict(os.environ, PINEYE_FUZZ_TALLY=str(tally),
+                   PINEYE_FUZZ_FULL="0" if args.subset else "1")
+        if args.timeout is not None:
+            env["PINEYE_FUZZ_TIMEOUT"] = str(args.timeout)
         if args.examples is not None:
             env["PINEYE_FUZZ_EXAMPLES"] = str(args.examples)
         env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
