@@ -725,8 +725,11 @@ def test_opensim_files(fn, index, value, remove, entity, via, side, source, acti
         refuse = any_true(None if isinstance(source, str) and source in ("model", "file",
                                                                           "patient") else True,
                           None if activations in (None, [0.1] * 6) else True,
-                          invalid(damping, 0, 1e3),
-                          None if name in (None, "eye") else True)
+                          invalid(damping, 0, 1e3, optional=True),  # None: the default
+                          # a name is any text of at most 200 characters without NUL ("20",
+                          # "nan" and "0x10" are names; "" and None leave the eye's own)
+                          None if name is None or (isinstance(name, str) and len(name) <= 200
+                                                   and "\x00" not in name) else True)
         outcome(call_repr(export_osim, (source, "out.osim"), kw), export_osim, src,
                 Path(d) / "out.osim", must_refuse=refuse, **kw)
 
