@@ -4,6 +4,10 @@
     python benchmarks/fuzz_report.py --subset        # the default suite's subset
     python benchmarks/fuzz_report.py -k test_mutated_patient_files  # one test's surfaces
     python benchmarks/fuzz_report.py --timeout 900 --json fuzz.json
+    python benchmarks/fuzz_report.py --merge a.json b.json   # one table of partitions' counts
+
+Partitions (``-k`` selections that share no test, run side by side, each with ``--json``)
+add up to the full run: ``--merge`` sums their counts per surface.
 
 The table has one row per surface (a public function, a command, the input or output rule
 of a reader or writer, an invariant): inputs, OK, clear error, and each fault class (foreign
@@ -48,6 +52,32 @@ def format_table(surfaces: dict) -> str:
     return "\n".join(lines)
 
 
+def merged(tallies: list[dict]) -> dict:
+    """The per-surface sums of several runs' counts (partitions that share no test)."""
+    surfaces: dict = {}
+    for data in tallies:
+        for name, row in data["surfaces"].items():
+            into = surfaces.setdefault(name, {})
+            for column, count in row.items():
+                into[column] = into.get(column, 0) + count
+    return surfaces
+
+
+def print_merged(files: list[Path]) -> int:
+    tallies = []
+    for f in files:
+        try:
+            tallies.append(json.loads(f.read_text()))
+        except (OSError, ValueError) as exc:
+            print(f"fuzz_report: cannot read {f}: {exc}", file=sys.stderr)
+            return 2
+    budgets = sorted({t["budget"] for t in tallies})
+    print(f"\nfuzz suite, {len(files)} partitions merged (budget {budgets} inputs; "
+          f"{sum(t.get('elapsed_s', 0) for t in tallies):.0f} s of runs):\n")
+    print(format_table(merged(tallies)))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--examples", type=int, default=None,
@@ -59,7 +89,12 @@ def main(argv=None) -> int:
     parser.add_argument("-k", dest="select", help="pytest -k expression (a subset of tests)")
     parser.add_argument("--subset", action="store_true",
                         help="the default suite's fast subset instead of the full run")
+    parser.add_argument("--merge", type=Path, nargs="+", metavar="JSON",
+                        help="print one table of the counts that partitions saved with --json "
+                             "(runs nothing)")
     args = parser.parse_args(argv)
+    if args.merge:
+        return print_merged(args.merge)
     if args.examples is not None and not 1 <= args.examples <= 10_000_000:
         parser.error("--examples must be between 1 and 10,000,000")
     if args.timeout is not None and not 1.0 <= args.timeout <= 86_400.0:
@@ -91,6 +126,8 @@ def main(argv=None) -> int:
     if args.json:
         from pineye.outputs import write_text
 
+        data.update(elapsed_s=round(elapsed, 1), pytest_exit_status=proc.returncode,
+                    select=args.select)
         write_text(args.json, json.dumps(data, indent=2) + "\n", force=True)
     return proc.returncode
 

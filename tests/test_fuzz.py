@@ -457,8 +457,9 @@ def test_model_api(fn, refraction, base, axial, axes, axes_mm, insertions, rule,
     elif fn == "write_patient_file":
         spec = variants.reference_spec("right") if name is None else name
         with tempfile.TemporaryDirectory() as d:
-            target = {0: Path(d) / "p.urdf", 1: Path(d) / "sub/", 2: Path(d)}[int(abs(
-                real(refraction) or 0)) % 3]
+            x = real(refraction)  # the draw picks the target (NaN and infinity: the file)
+            pick = int(abs(x)) % 3 if x is not None and math.isfinite(x) else 0
+            target = {0: Path(d) / "p.urdf", 1: Path(d) / "sub/", 2: Path(d)}[pick]
             target = str(target) + ("/" if str(target).endswith("sub") else "")
             outcome(call_repr(variants.write_patient_file, (spec, target), {}),
                     variants.write_patient_file, spec, target,
@@ -752,7 +753,9 @@ def test_describe_patient(patient, pulleys, patient_model):
              "fixed": None}.get(patient, patient) if isinstance(patient, str) else patient
     if isinstance(patient, str) and patient == "fixed":
         value = load_patient(pulleys="fixed")
-    known = isinstance(patient, str) and patient in ("model", "spec", "path", "pathobj", "none")
+    # None (drawn as itself or as "none") is the bundled eye, as documented
+    known = patient is None or (isinstance(patient, str)
+                                and patient in ("model", "spec", "path", "pathobj", "none"))
     refuse = any_true(None if isin(pulleys, ("active", "fixed")) else True,
                       None if known else (True if not isinstance(patient, str) or patient in (
                           "patient", "fixed") else None))
