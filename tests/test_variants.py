@@ -330,6 +330,20 @@ def test_myopic_semi_axes_checks_its_input():
     assert myopic_semi_axes(6.0)[0] == pytest.approx(12 * MM - 6 * 0.175 * MM)
 
 
+@pytest.mark.parametrize("point", [[0.0, 0.0, 0.0], [0.012, 0.0, 0.0], [-0.012, 0.0, 0.0]])
+def test_limbus_arc_of_a_point_with_no_meridian_is_refused(point):
+    # The centre (and the poles) of the globe have no meridian plane: the arc was NaN.
+    from pineye.errors import InputError
+
+    with pytest.raises(InputError, match="axial axis .* has no meridian"):
+        variants.limbus_arc_distance((0.015625,) * 3, [point])
+    with pytest.raises(InputError, match="axial axis .* has no meridian"):
+        variants.limbus_arc_distance((0.012,) * 3, [0.001, 0.002, 0.003],
+                                     centre=(0.001, 0.002, 0.003))
+    ref = np.array([m.insertion for m in variants.reference_muscles()])
+    assert np.all(np.isfinite(variants.limbus_arc_distance((0.012,) * 3, ref)))
+
+
 @pytest.mark.parametrize("rule", RULES)
 def test_a_globe_that_reaches_a_pulley_is_refused(rule, tmp_path):
     # the IR pulley is 14.1 mm from the globe centre

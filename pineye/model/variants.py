@@ -395,6 +395,10 @@ def limbus_arc_distance(semi_axes, points, limbus_radius_m: float = LIMBUS_RADIU
     c = _centre_or_none(centre)
     if c is not None:
         pts = np.atleast_2d(pts) - c
+    flat = np.atleast_2d(pts)
+    if np.any(np.hypot(flat[:, 1], flat[:, 2]) < 1e-9):  # its meridian plane is undefined
+        raise InputError("a point on the globe's axial axis (its centre or a pole) has no "
+                         "meridian to measure a limbus arc on")
     limbus = number(limbus_radius_m, "limbus_radius_m", 0.0, min(semi[1:]), lo_open=True,
                     hi_open=True, unit="m")
     out = np.asarray(_limbus_arc(jnp.asarray(semi), jnp.asarray(pts), limbus))
