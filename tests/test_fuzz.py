@@ -725,7 +725,9 @@ def test_opensim_files(fn, index, value, remove, entity, via, side, source, acti
         kw = dict(activations=activations, tissue_damping_nms_per_rad=damping, name=name)
         refuse = any_true(None if isinstance(source, str) and source in ("model", "file",
                                                                           "patient") else True,
-                          None if activations in (None, [0.1] * 6) else True,
+                          None if activations is None or (isinstance(activations, list)
+                                                          and activations == [0.1] * 6)
+                          else True,  # (no `in`: an array's == is elementwise)
                           invalid(damping, 0, 1e3, optional=True),  # None: the default
                           # a name is any text of at most 200 characters without NUL ("20",
                           # "nan" and "0x10" are names; "" and None leave the eye's own)
