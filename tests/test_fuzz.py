@@ -1131,9 +1131,11 @@ def _argv(draw, box) -> tuple[list[str], bool, str]:
     elif cmd == "comitance":
         argv = ["study", "comitance", "--deviation", n(), "--exo", "--lateral", n()]
         must_fail = argv[3] in ("-1", "nan", "inf", "-inf", "1e12", "1e400", "0x10", "",
-                                "abc", "101", "0", "1e-7") or argv[-1] in (
+                                "abc", "101", "0") or argv[-1] in (
             "-1", "nan", "inf", "-inf", "1e12", "1e400", "0x10", "", "abc", "101", "0")
-        if not must_fail:
+        # 1e-7 PD is in the range (> 0): its plan overcorrects without any recession, a
+        # no-solution (exit 3) found before the study's sweep of the field
+        if not must_fail and argv[3] != "1e-7":
             argv[3] = "nan"  # a full comitance study is too long for a fuzz input
             must_fail = True
     elif cmd == "describe":
