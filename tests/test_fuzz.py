@@ -1590,6 +1590,8 @@ def test_api_cases_of_the_second_pass(tmp_path, patient_model):
     (tmp_path / "loop.urdf").symlink_to(tmp_path / "loop.urdf")
     with pytest.raises(InputError, match="loop"):
         load_patient(tmp_path / "loop.urdf")
+    with pytest.raises(InputError, match="loop"):  # resolve() raised RuntimeError here
+        pineye.plan(20.0, "exo", patient=tmp_path / "loop.urdf")
 
 
 def test_an_error_names_what_the_caller_gave():

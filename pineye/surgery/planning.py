@@ -248,10 +248,10 @@ def _resolve_patient(patient=None, pulleys: str = "active") -> PatientModel:
 
     path = user_path(patient, "patient") if patient is not None else DEFAULT_PATIENT_FILE
     try:
-        mtime = path.stat().st_mtime
-    except (OSError, ValueError):
-        mtime = -1.0  # let the loader raise its clear error
-    return _cached_patient(str(path.resolve()), mtime, pulleys)
+        mtime, key = path.stat().st_mtime, str(path.resolve())
+    except (OSError, ValueError, RuntimeError):  # RuntimeError: resolve() of a symlink loop
+        mtime, key = -1.0, str(path)  # let the loader raise its clear error
+    return _cached_patient(key, mtime, pulleys)
 
 
 def check_solver_input(alpha, tone, solver) -> tuple[float, float, str]:
