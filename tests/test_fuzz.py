@@ -457,8 +457,9 @@ def test_model_api(fn, refraction, base, axial, axes, axes_mm, insertions, rule,
     elif fn == "write_patient_file":
         spec = variants.reference_spec("right") if name is None else name
         with tempfile.TemporaryDirectory() as d:
-            target = {0: Path(d) / "p.urdf", 1: Path(d) / "sub/", 2: Path(d)}[int(abs(
-                real(refraction) or 0)) % 3]
+            x = real(refraction)  # the draw picks the target (NaN and infinity: the file)
+            pick = int(abs(x)) % 3 if x is not None and math.isfinite(x) else 0
+            target = {0: Path(d) / "p.urdf", 1: Path(d) / "sub/", 2: Path(d)}[pick]
             target = str(target) + ("/" if str(target).endswith("sub") else "")
             outcome(call_repr(variants.write_patient_file, (spec, target), {}),
                     variants.write_patient_file, spec, target,
@@ -568,20 +569,25 @@ ENTITY_FILES = {
 }
 
 
-def _mutated(site_index: int, mutation: str, structural: str | None, element_index: int):
+def _mutated(site_index: int, mutation: str, structural: str | None, element_index: int,
+             big: str = ""):
+    """The reference file with every number of one numeric attribute (the site) replaced by
+    the mutation's value (``big`` for "big": the value lands on the site it names)."""
     root = ET.fromstring(REFERENCE_XML)
     ET.register_namespace("pineye", NS)
     sites = _numeric_sites(root)
     el, attr = sites[site_index % len(sites)]
     n = len(el.get(attr).split())
     value = {"nan": "nan", "inf": "inf", "-inf": "-inf", "negative": "-0.012",
-             "huge": "1e300", "zero": "0", "tiny": "1e-300", "text": "abc"}[mutation]
+             "huge": "1e300", "zero": "0", "tiny": "1e-300", "text": "abc", "big": big}[mutation]
     el.set(attr, " ".join([value] * n))
+    present = True
     if structural is not None:
         children = list(root)
         child = children[element_index % len(children)]
         if structural == "remove":
             root.remove(child)
+            present = any(e is el for e in root.iter())  # the site may have gone with it
         elif structural == "duplicate":
             root.append(child)
         elif structural == "pulley_at_centre":
@@ -592,7 +598,7 @@ def _mutated(site_index: int, mutation: str, structural: str | None, element_ind
             for p in root.iter(f"{{{NS}}}origin"):
                 p.set("xyz", "0 0 0")
                 break
-    return ET.tostring(root, encoding="unicode"), f"{el.tag}@{attr}={value}", n
+    return ET.tostring(root, encoding="unicode"), f"{el.tag}@{attr}={value[:12]}", present
 
 
 ENTITY_FILES.update({
@@ -622,26 +628,26 @@ def test_mutated_patient_files(site, mutation, structural, element, then, big):
         text, what = ENTITY_FILES[structural], f"entities: {structural}"
         refuse = True if structural != "xinclude" else None
     else:
-        text, what, _ = _mutated(site, "zero" if mutation == "big" else mutation,
-                                 None if structural == "pulley_at_origin" else structural,
-                                 element)
-        if mutation == "big":
-            text = text.replace('"0"', f'"{big}"', 1)
-            what = what.replace("=0", f"={big[:12]}")
+        text, what, present = _mutated(site, mutation,
+                                       None if structural == "pulley_at_origin" else structural,
+                                       element, big)
         if structural == "pulley_at_origin":  # the LR pulley at its origin
-            root = ET.fromstring(REFERENCE_XML)
+            root = ET.fromstring(text)
             lr = next(m for m in root.iter(f"{{{NS}}}muscle") if m.get("name") == "LR")
             lr.find(f"{{{NS}}}pulley").set("xyz", lr.find(f"{{{NS}}}origin").get("xyz"))
             text = ET.tostring(root, encoding="unicode")
         what += f" {structural or ''}"
-        refuse = True if (mutation in REFUSED_MUTATIONS or (mutation == "big" and big in (
-            "1e999", "-1e999", "0x1p3", "1_000"))
-            or structural in ("pulley_at_centre", "origin_at_centre", "pulley_at_origin")
-            or (mutation in ("huge", "tiny") and ("f_max" in what or "slack" in what
-                                                  or "fibre" in what))) else None
-        # a mutation of a name-only attribute (inertia, mass of a fixed link) may be harmless
-        if "inertia" in what or "rpy" in what or "mass" in what:
-            refuse = None
+        # Not a finite number in the syntax of XML Schema (1e-400 is one: it reads as 0):
+        # refused wherever it stands. A finite value may be harmless where the static model
+        # does not look (inertia, the orientation of a fixed link, the globe's mass).
+        not_a_number = mutation in REFUSED_MUTATIONS or (mutation == "big" and big != "1e-400")
+        harmless_site = "inertia" in what or "rpy" in what or "mass" in what
+        refuse = True if ((present and not_a_number)
+                          or structural in ("pulley_at_centre", "origin_at_centre",
+                                            "pulley_at_origin")
+                          or (present and mutation in ("huge", "tiny") and not harmless_site
+                              and ("f_max" in what or "slack" in what or "fibre" in what))
+                          ) else None
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / "mutated.urdf"
         f.write_text(text)
@@ -719,9 +725,14 @@ def test_opensim_files(fn, index, value, remove, entity, via, side, source, acti
         kw = dict(activations=activations, tissue_damping_nms_per_rad=damping, name=name)
         refuse = any_true(None if isinstance(source, str) and source in ("model", "file",
                                                                           "patient") else True,
-                          None if activations in (None, [0.1] * 6) else True,
-                          invalid(damping, 0, 1e3),
-                          None if name in (None, "eye") else True)
+                          None if activations is None or (isinstance(activations, list)
+                                                          and activations == [0.1] * 6)
+                          else True,  # (no `in`: an array's == is elementwise)
+                          invalid(damping, 0, 1e3, optional=True),  # None: the default
+                          # a name is any text of at most 200 characters without NUL ("20",
+                          # "nan" and "0x10" are names; "" and None leave the eye's own)
+                          None if name is None or (isinstance(name, str) and len(name) <= 200
+                                                   and "\x00" not in name) else True)
         outcome(call_repr(export_osim, (source, "out.osim"), kw), export_osim, src,
                 Path(d) / "out.osim", must_refuse=refuse, **kw)
 
@@ -744,7 +755,9 @@ def test_describe_patient(patient, pulleys, patient_model):
              "fixed": None}.get(patient, patient) if isinstance(patient, str) else patient
     if isinstance(patient, str) and patient == "fixed":
         value = load_patient(pulleys="fixed")
-    known = isinstance(patient, str) and patient in ("model", "spec", "path", "pathobj", "none")
+    # None (drawn as itself or as "none") is the bundled eye, as documented
+    known = patient is None or (isinstance(patient, str)
+                                and patient in ("model", "spec", "path", "pathobj", "none"))
     refuse = any_true(None if isin(pulleys, ("active", "fixed")) else True,
                       None if known else (True if not isinstance(patient, str) or patient in (
                           "patient", "fixed") else None))
@@ -1118,9 +1131,11 @@ def _argv(draw, box) -> tuple[list[str], bool, str]:
     elif cmd == "comitance":
         argv = ["study", "comitance", "--deviation", n(), "--exo", "--lateral", n()]
         must_fail = argv[3] in ("-1", "nan", "inf", "-inf", "1e12", "1e400", "0x10", "",
-                                "abc", "101", "0", "1e-7") or argv[-1] in (
+                                "abc", "101", "0") or argv[-1] in (
             "-1", "nan", "inf", "-inf", "1e12", "1e400", "0x10", "", "abc", "101", "0")
-        if not must_fail:
+        # 1e-7 PD is in the range (> 0): its plan overcorrects without any recession, a
+        # no-solution (exit 3) found before the study's sweep of the field
+        if not must_fail and argv[3] != "1e-7":
             argv[3] = "nan"  # a full comitance study is too long for a fuzz input
             must_fail = True
     elif cmd == "describe":
@@ -1318,6 +1333,24 @@ def test_hill_plan_beyond_the_models_range_is_refused(monkeypatch):
     monkeypatch.setattr(planning, "simulate_recessions", reversed_response)
     with pytest.raises(NoSolutionError, match="beyond this model's range") as info:
         pineye.plan(96.0, "exo", force_law="hill")
+    assert info.value.solver == "dose_response"
+
+
+def test_the_dose_response_check_refuses_a_dose_that_needs_no_more(patient_model):
+    """check_dose_response on a plan whose recession over-corrects one more PD of deviation
+    (the 60 PD plan given 3 mm more: 61 PD then needs less recession) refuses it."""
+    import dataclasses
+
+    from pineye.surgery.planning import check_dose_response, healthy_activations
+
+    result = pineye.plan(60.0, "exo", patient=patient_model)
+    act = healthy_activations(patient_model, alpha=result.alpha, tone=result.tone)
+    check_dose_response(patient_model, act, result, "comitant", alpha=result.alpha,
+                        tone=result.tone, solver="proxsuite")  # the plan's own dose: kept
+    reversed_ = dataclasses.replace(result, recession_mm=result.recession_mm + 3.0)
+    with pytest.raises(NoSolutionError, match="beyond this model's range") as info:
+        check_dose_response(patient_model, act, reversed_, "comitant", alpha=result.alpha,
+                            tone=result.tone, solver="proxsuite")
     assert info.value.solver == "dose_response"
 
 
@@ -1569,6 +1602,8 @@ def test_api_cases_of_the_second_pass(tmp_path, patient_model):
     (tmp_path / "loop.urdf").symlink_to(tmp_path / "loop.urdf")
     with pytest.raises(InputError, match="loop"):
         load_patient(tmp_path / "loop.urdf")
+    with pytest.raises(InputError, match="loop"):  # resolve() raised RuntimeError here
+        pineye.plan(20.0, "exo", patient=tmp_path / "loop.urdf")
 
 
 def test_an_error_names_what_the_caller_gave():
