@@ -35,7 +35,7 @@ from pineye.interop.conventions import (clinical_from_coordinates,  # noqa: E402
 from pineye.interop.opensim import export_osim, lti_resting_lengths  # noqa: E402
 from pineye.interop.oracle import OpenSimEye, agreement, format_agreement  # noqa: E402
 from pineye.model.patient import MUSCLES, load_patient  # noqa: E402
-from pineye.model.plant import muscle_state  # noqa: E402
+from pineye.model.plant import muscle_state, orbital_torque  # noqa: E402
 from pineye.solvers.versions import eye_command, nine_gaze_positions  # noqa: E402
 from pineye.surgery.cases import eyes_in_version  # noqa: E402
 from pineye.surgery.planning import healthy_activations, plan  # noqa: E402
@@ -179,3 +179,68 @@ def test_nine_gaze_of_25_pd_exotropia_in_opensim(default_eye):
     print(f"oracle | nine-gaze rows, 25 PD exo | {worst:.2e} PD | {GAZE_TOL_PD}")
     print(f"UPAT's per-coordinate tissue law instead would move the rows by up to {tissue:.3f} PD")
     assert worst < GAZE_TOL_PD
+
+
+@jax.jit
+def _log_net_q(q, a, patient):
+    """pineye's plant with its own tissue law (log R): generalized forces (N·m)."""
+    R = rotation_from_coordinates(q)
+    s = muscle_state(R, a, patient)
+    tau = jnp.sum(s.tension[:, None] * s.moment_arm, axis=0) + orbital_torque(R, patient)
+    return coordinate_axes(q).T @ tau
+
+
+_log_jacobian = jax.jit(jax.jacfwd(_log_net_q))
+
+
+def _pineye_log_equilibrium(patient, a, q0):
+    q, a = jnp.asarray(q0, dtype=float), jnp.asarray(a, dtype=float)
+    for _ in range(30):
+        Q = _log_net_q(q, a, patient)
+        if float(jnp.linalg.norm(Q)) < 1e-13:
+            break
+        q = q - jnp.linalg.solve(_log_jacobian(q, a, patient), Q)
+    return np.asarray(q)
+
+
+@pytest.mark.parametrize("name,paths", [("emmetropic", "wrapped"), ("myopic_-9D", "straight"),
+                                        ("myopic_-9D", "wrapped")])
+def test_default_plant_of_other_eyes_and_paths(name, paths):
+    """The shipped plant (LTI law, active pulleys, log-R tissue) of the emmetropic eye on
+    wrapped paths and of the -9 D eye on straight and wrapped paths, in OpenSim: lengths,
+    moment arms and net torques over the oracle grid, and the equilibrium gaze of the healthy
+    activations and of a stronger LR and SO. What OpenSim does not state: on the -9 D
+    ellipsoid its WrapEllipsoid is not the geodesic pineye wraps on (tests/test_paths.py,
+    test_opensim_oracle.py): the moment arms, torques and equilibria then carry OpenSim's
+    own wrapping error, measured and printed, and bounded here by what it is (1 %, 2 %,
+    0.5 PD) instead of the tolerances."""
+    from pineye.model.patient import SHIPPED_PATIENTS_DIR
+
+    pm = load_patient(SHIPPED_PATIENTS_DIR / f"{name}.urdf", paths=paths)
+    assert pm.patient.law.name == "lti" and pm.pulleys == "active"
+    a = np.asarray(healthy_activations(pm).activations)
+    eye = opensim_eye(pm.patient, a)
+    rows = agreement(pm, eye, a, tissues=("log",))
+    worst = {c: max(r[c] for r in rows) for c in ("path_length", "moment_arm", "torque_log")}
+    exact = not (paths == "wrapped" and name != "emmetropic")
+    pd = lambda x: 100.0 * np.tan(x)  # noqa: E731
+    gaze = 0.0
+    for da in (np.zeros(6), np.array([0.03, 0, 0, 0, 0.02, 0])):
+        q_p = _pineye_log_equilibrium(pm.patient, a + da, np.zeros(3))
+        q_o = eye.equilibrium(a + da, q0=q_p)
+        gaze = max(gaze, float(np.max(np.abs(pd(q_o[:2]) - pd(q_p[:2])))))
+    label = f"{name}, {paths}"
+    note = "" if exact else " (not met: OpenSim's WrapEllipsoid is not the geodesic)"
+    print(f"\noracle | default plant {label}, path length | {worst['path_length']:.2e} | "
+          f"{LENGTH_TOL:g}")
+    print(f"oracle | default plant {label}, moment arm | {worst['moment_arm']:.2e} | "
+          f"{LENGTH_TOL:g}{note}")
+    print(f"oracle | default plant {label}, net torque | {worst['torque_log']:.2e} | "
+          f"{TORQUE_TOL:g}{note}")
+    print(f"oracle | default plant {label}, equilibria | {gaze:.2e} PD | {GAZE_TOL_PD}{note}")
+    assert worst["path_length"] < LENGTH_TOL
+    if exact:
+        assert worst["moment_arm"] < LENGTH_TOL and worst["torque_log"] < TORQUE_TOL
+        assert gaze < GAZE_TOL_PD
+    else:
+        assert worst["moment_arm"] < 1e-2 and worst["torque_log"] < 2e-2 and gaze < 0.5

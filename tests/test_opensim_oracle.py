@@ -129,29 +129,54 @@ def test_oracle_detects_a_wrong_insertion(setup):
 def test_wrapped_paths_against_opensim_wrap_objects(file):
     """Wrapped paths exported with the globe as OpenSim's WrapSphere (emmetropic, 12 mm) or
     WrapEllipsoid (-9 D, hybrid method) on every muscle: lengths and moment arms at primary
-    and +-25 deg (benchmarks/opensim_wrap.py prints the table). On the sphere both engines
-    solve the same great-circle wrap (to the 1e-9 clearance of the exported sphere); on the
-    ellipsoid measured: recti within 4.3 um (OpenSim's wrap ~2 um shorter than the numerical
-    geodesic too) and 0.6 % in moment arm, the IO within 10 um and 2.5 %."""
+    gaze, +-25 deg and the corners of the +-35 deg field (benchmarks/opensim_wrap.py prints
+    the table). On the sphere both engines solve the same great-circle wrap (to the 1e-9
+    clearance of the exported sphere). On the ellipsoid pineye's path is the geodesic
+    (tests/test_paths.py) and OpenSim's WrapEllipsoid is not: its path is ~2-3 um shorter
+    than the shortest path outside the surface and its moment arms differ from the geodesic
+    shooting's by up to 0.34 % (recti) and 0.66 % (IO), so the 0.1 % tolerance holds for
+    the lengths; the moment arms' difference is OpenSim's own, measured against the
+    independent solver and printed (pineye - OpenSim = geodesic - OpenSim to 1e-6)."""
+    from pineye.interop.conventions import coordinate_axes, rotation_from_coordinates
+    from pineye.interop.geodesic import numerical_path
+
     pm = load_patient(SHIPPED_PATIENTS_DIR / file, pulleys="fixed", force_law="hill",
                       paths="wrapped")
+    p = pm.patient
     a = np.full(6, 0.2)
     text = export_osim(pm, activations=a)
     assert "PathWrap" in text
     eye = OpenSimEye(text)
     sphere = file == "emmetropic.urdf"
-    for g in ((0, 0, 0), (25, 0, 0), (-25, 0, 0), (0, 25, 0), (0, -25, 0)):
+    gazes = ((0, 0, 0), (25, 0, 0), (-25, 0, 0), (0, 25, 0), (0, -25, 0), (35, 35, 0),
+             (-35, -35, 0), (-35, 35, 0), (35, -35, 0))
+    worst = np.zeros(3)  # length, arm (pineye vs OpenSim), arm (geodesic shooting vs OpenSim)
+    for g in gazes:
         q = np.asarray(coordinates_from_clinical(np.radians(g), pm.side))
         o = eye.evaluate(q, a)
-        p = pineye_state(pm.patient, q, a)
-        dl = np.abs(p.path_length - o.path_length)
-        arm = np.linalg.norm(p.moment_arm - o.moment_arm, axis=1) / np.linalg.norm(
-            o.moment_arm, axis=1)
+        s = pineye_state(p, q, a)
+        dl = np.abs(s.path_length - o.path_length)
+        scale = np.linalg.norm(o.moment_arm, axis=1)
+        arm = np.linalg.norm(s.moment_arm - o.moment_arm, axis=1) / scale
         if sphere:
             assert np.all(dl < 1e-9) and np.all(arm < 1e-6), (g, dl, arm)
-        else:
-            assert np.all(dl[:4] < 10e-6) and np.all(arm[:4] < 1e-2), (g, dl, arm)
-            assert np.all(dl < 20e-6) and np.all(arm < 5e-2), (g, dl, arm)
+        R = np.asarray(rotation_from_coordinates(q))
+        pulley_g = np.asarray(p.pulley) @ R  # fixed pulleys, in the globe frame
+        geo = np.array([R @ numerical_path(pulley_g[i], p.insertion[i], p.globe_centre,
+                                           p.semi_axes).moment_arm for i in range(6)])
+        geo_arm = np.linalg.norm(geo @ np.asarray(coordinate_axes(q)) - o.moment_arm,
+                                 axis=1) / scale
+        assert np.all(np.abs(arm - geo_arm) < 1e-6), (g, arm, geo_arm)
+        worst = np.maximum(worst, [np.max(dl / o.path_length), np.max(arm), np.max(geo_arm)])
+    label = "sphere (emmetropic)" if sphere else "ellipsoid (-9 D, WrapEllipsoid hybrid)"
+    print(f"\noracle | wrapped paths on the {label}, length vs OpenSim | {worst[0]:.2e} | 0.001")
+    print(f"oracle | wrapped paths on the {label}, moment arm vs OpenSim | {worst[1]:.2e} | "
+          f"0.001{'' if sphere else ' (not met: OpenSim is not the geodesic)'}")
+    if not sphere:
+        print(f"oracle | OpenSim WrapEllipsoid moment arm vs geodesic shooting (independent) | "
+              f"{worst[2]:.2e} | (OpenSim's own error)")
+    assert worst[0] < 1e-3
+    assert worst[1] < (1e-6 if sphere else 1e-2)
     # a straight export of the same patient does not wrap: OpenSim then cuts the globe
     straight = OpenSimEye(export_osim(pm, activations=a, wrapping=False))
     assert np.all(straight.evaluate(np.zeros(3), a).path_length

@@ -1,8 +1,9 @@
 """The plant's path choice (pineye.model.paths): straight or wrapped, a static pytree field.
 
-Pins: the ellipse-section path equals the closed form on a sphere; the activation map stays
-exact; the moment arm is minus the length gradient (fixed pulleys, a sphere: exact, through
-wrap/unwrap, also about an offset globe centre) and finite differences agree; a recession
+Pins: the ellipsoid path (a geodesic) equals the closed form on a sphere and geodesic
+shooting on the -9 D ellipsoid; the activation map stays exact; the moment arm is minus the
+length gradient (fixed pulleys, sphere and ellipsoid, through wrap/unwrap, also about an
+offset globe centre) and finite differences agree; a recession
 within the arc of contact leaves the moment arm unchanged; both force laws agree in primary
 gaze on wrapped paths as on straight ones; a compiled function is traced once per choice."""
 
@@ -19,7 +20,7 @@ from pineye.model.patient import MUSCLES, load_patient
 from pineye.model.paths import check_paths, paths_name, with_paths
 from pineye.model.plant import activation_torque_map, muscle_state, net_torque
 from pineye.model.rotations import exp_so3, rotation_from_fick
-from pineye.model.wrapping import section_path, sphere_path
+from pineye.model.wrapping import ellipsoid_path, sphere_path
 
 _state = jax.jit(muscle_state)
 _map = jax.jit(activation_torque_map)
@@ -41,13 +42,13 @@ _length_grad = jax.jit(jax.jacfwd(lambda d, p, R: _length(p, exp_so3(d) @ R)))
 
 
 @pytest.mark.parametrize("angle_deg", [5.0, 40.0, 80.0, 100.0, 150.0])
-def test_section_path_is_the_sphere_closed_form_on_a_sphere(angle_deg):
+def test_ellipsoid_path_is_the_sphere_closed_form_on_a_sphere(angle_deg):
     r = 12e-3
     pulley = jnp.array([-10.2e-3, 0.3e-3, 12.0e-3])
     n = jnp.cross(jnp.array([1.0, 0, 0]), pulley)
     ins = exp_so3(jnp.radians(angle_deg) * n / jnp.linalg.norm(n)) @ jnp.array([r, 0, 0])
     s = sphere_path(pulley, ins)
-    e = section_path(pulley, ins, jnp.zeros(3), jnp.full(3, 11e-3))  # scaled through I
+    e = ellipsoid_path(pulley, ins, jnp.zeros(3), jnp.full(3, 11e-3))  # scaled through I
     assert bool(s.wrapped) == bool(e.wrapped)
     for a, b in zip(s[:4], e[:4]):
         assert np.allclose(np.asarray(a), np.asarray(b), atol=1e-15)
@@ -97,12 +98,18 @@ def _edge_deg(patient, muscle, lo, hi):
     return 0.5 * (lo + hi)
 
 
-@pytest.mark.parametrize("centre_mm", [(0.0, 0.0, 0.0), (0.6, -0.3, 0.4)])
-def test_moment_arm_is_minus_the_length_gradient_through_wrap_unwrap(wrapped, centre_mm):
-    """Fixed pulleys, spherical globe (about its own centre, offset from the joint or not):
-    the tension at the tangent point does the virtual work of the path length, exactly,
-    on both sides of the edge where the MR leaves the globe."""
-    p = wrapped.with_fixed_pulleys().replace(globe_centre=jnp.asarray(centre_mm) * 1e-3)
+@pytest.mark.parametrize("name,centre_mm", [("emmetropic", (0.0, 0.0, 0.0)),
+                                            ("emmetropic", (0.6, -0.3, 0.4)),
+                                            ("myopic_-9D", (0.0, 0.0, 0.0))])
+def test_moment_arm_is_minus_the_length_gradient_through_wrap_unwrap(name, centre_mm):
+    """Fixed pulleys, the 12 mm sphere (about its own centre, offset from the joint or not)
+    and the -9 D ellipsoid (geodesic wrapping): the tension at the tangent point does the
+    virtual work of the path length on both sides of the edge where the MR leaves the globe
+    (exactly on the sphere; to the geodesic's discretisation, < 1e-11 m, on the ellipsoid),
+    the path is continuous there and its derivatives are finite."""
+    p = with_paths(load_patient(f"pineye/data/patients/{name}.urdf").patient, "wrapped")
+    p = p.with_fixed_pulleys().replace(globe_centre=jnp.asarray(centre_mm) * 1e-3)
+    atol = 1e-12 if name == "emmetropic" else 1e-11
     mr = MUSCLES.index("MR")
     # the MR lies on the globe in primary gaze and clears it in far adduction
     adducted = 40.0 if float(_state(_horizontal(40.0), A, p).arc_of_contact[mr]) == 0 else -40.0
@@ -112,7 +119,8 @@ def test_moment_arm_is_minus_the_length_gradient_through_wrap_unwrap(wrapped, ce
         R = _horizontal(g)
         s = _state(R, A, p)
         jac = np.asarray(_length_grad(jnp.zeros(3), p, R))  # (6, 3) dL/d(rotation vector)
-        assert np.allclose(-jac, np.asarray(s.moment_arm), atol=1e-12)
+        assert np.all(np.isfinite(jac))
+        assert np.allclose(-jac, np.asarray(s.moment_arm), atol=atol)
         fd = np.stack([(np.asarray(_length_at(p, R, h * e)) - np.asarray(_length_at(p, R, -h * e)))
                        / (2 * h) for e in np.eye(3)], axis=1)
         assert np.allclose(-fd, np.asarray(s.moment_arm), atol=1e-9)
@@ -124,9 +132,10 @@ def test_moment_arm_is_minus_the_length_gradient_through_wrap_unwrap(wrapped, ce
     assert (float(below.arc_of_contact[mr]) > 0) != (float(above.arc_of_contact[mr]) > 0)
 
 
-def test_on_the_myopic_ellipsoid_the_arm_is_near_minus_the_length_gradient():
-    """The plane section is not a geodesic of an ellipsoid: the tension at its tangent point
-    differs from the virtual work of its length by a little (stated in wrapping's docs)."""
+def test_on_the_myopic_ellipsoid_the_arm_is_minus_the_length_gradient():
+    """The wrapped path on the ellipsoid is a geodesic: the tension at its tangent point does
+    the virtual work of its length, for the recti and the obliques (a plane section would
+    not: ~0.1 % recti, ~2 % IO)."""
     p = with_paths(load_patient("pineye/data/patients/myopic_-9D.urdf").patient,
                    "wrapped").with_fixed_pulleys()
     for g in (0.0, 25.0):
@@ -134,8 +143,7 @@ def test_on_the_myopic_ellipsoid_the_arm_is_near_minus_the_length_gradient():
         arm = np.asarray(_state(R, A, p).moment_arm)
         jac = -np.asarray(_length_grad(jnp.zeros(3), p, R))
         rel = np.linalg.norm(arm - jac, axis=1) / np.linalg.norm(arm, axis=1)
-        assert np.all(rel[:4] < 2e-3), rel  # recti: < 0.1 % measured
-        assert np.all(rel < 0.05), rel  # obliques, on their longer arcs: ~2 % (IO)
+        assert np.all(rel < 1e-8), rel  # measured < 1e-10
 
 
 @pytest.mark.parametrize("name,muscle", [("emmetropic", "LR"), ("emmetropic", "MR"),
@@ -147,11 +155,16 @@ def test_recession_within_the_arc_of_contact_leaves_the_plant_moment_arm_unchang
     before = _state(jnp.eye(3), A, p)
     arc = float(before.arc_of_contact[i])
     assert arc > 3e-3
+    # on the sphere exactly; on the -9 D ellipsoid the recession runs along the plane
+    # section (pineye.model.globe), not along the geodesic the muscle lies on, so the
+    # tangent point moves a little: measured 2.2e-4 of the arm, 0.5 nm of length
+    sphere = name == "emmetropic"
     for r in (1e-3, 0.5 * arc, 0.9 * arc):
         after = _state(jnp.eye(3), A, recessed(p, mask, r))
-        assert np.allclose(after.moment_arm[i], before.moment_arm[i], atol=1e-13)
+        change = np.linalg.norm(after.moment_arm[i] - before.moment_arm[i])
+        assert change < (1e-13 if sphere else 5e-4 * np.linalg.norm(before.moment_arm[i]))
         assert float(after.path_length[i]) == pytest.approx(float(before.path_length[i]) - r,
-                                                            abs=1e-12)
+                                                            abs=1e-12 if sphere else 2e-9)
     # past the tangent point the muscle leaves at the insertion: the arm shrinks
     past = _state(jnp.eye(3), A, recessed(p, mask, arc + 2e-3))
     assert float(past.arc_of_contact[i]) == 0.0
@@ -193,30 +206,36 @@ def test_the_choice_at_the_edges_cli_and_api(capsys):
         plan(20, "exo", paths="curved")
 
 
-@pytest.mark.parametrize("name", ["emmetropic", "myopic_-9D"])
-def test_plane_section_path_against_a_numerical_geodesic(name):
-    """pineye's plane-section wrap vs geodesic shooting on the globe's ellipsoid (the
-    reference, pineye.interop.geodesic). On the sphere they are the same curve; on the -9 D
-    ellipsoid (13.6 x 12.9 x 12.5 mm) the section is not a geodesic: measured at primary and
-    +-25 deg (benchmarks/wrap_ellipsoid.py) |dL| <= 0.15 um and the moment arm within 0.4 %."""
+_paths_at = jax.jit(jax.vmap(ellipsoid_path, in_axes=(0, 0, None, None)))
+
+
+def test_ellipsoid_path_is_the_geodesic_over_the_field():
+    """pineye's wrap on the -9 D ellipsoid (13.6 x 12.9 x 12.5 mm) against geodesic shooting
+    (pineye.interop.geodesic, scipy: an independent solver), every muscle, active pulleys as
+    the plant places them, at primary gaze and the corners of the +-35 deg field: lengths and
+    moment arms within 0.1 % (measured: 2e-13 and 1e-7; the plane section was 0.6 % recti
+    and 3 % IO off in moment arm). benchmarks/wrap_ellipsoid.py prints the table."""
     import math
 
     from pineye.interop.geodesic import numerical_path
     from pineye.model.pulley import pulley_positions
 
-    p = load_patient(f"pineye/data/patients/{name}.urdf").patient
-    for h, v in ((0.0, 0.0), (0.0, 25.0)):
+    p = load_patient("pineye/data/patients/myopic_-9D.urdf").patient
+    worst_l = worst_arm = 0.0
+    for h, v in ((0, 0), (35, 35), (35, -35), (-35, 35), (-35, -35)):
         R = rotation_from_fick(math.radians(h), math.radians(v))
         pulley_g = pulley_positions(R, p) @ R
-        for i in range(4):
-            s = section_path(pulley_g[i], p.insertion[i], p.globe_centre, p.semi_axes)
+        w = _paths_at(pulley_g, p.insertion, p.globe_centre, p.semi_axes)
+        for i in range(6):
             g = numerical_path(pulley_g[i], p.insertion[i], p.globe_centre, p.semi_axes)
-            assert bool(s.wrapped) and g.residual_m < 1e-12
-            # the geodesic is the shortest wrap: never longer than the section
-            assert g.length <= float(s.length) + 1e-12
-            rel = np.linalg.norm(np.asarray(s.moment_arm) - g.moment_arm) / np.linalg.norm(
-                g.moment_arm)
-            if name == "emmetropic":
-                assert abs(float(s.length) - g.length) < 1e-12 and rel < 1e-8
-            else:
-                assert float(s.length) - g.length < 0.5e-6 and rel < 1e-2
+            assert bool(w.wrapped[i]) == (g.arc_m > 0) and g.residual_m < 1e-12
+            worst_l = max(worst_l, abs(float(w.length[i]) - g.length) / g.length)
+            worst_arm = max(worst_arm, float(np.linalg.norm(np.asarray(w.moment_arm[i])
+                                                            - g.moment_arm)
+                                             / np.linalg.norm(g.moment_arm)))
+    print(f"\noracle | ellipsoid wrapping (-9 D, +-35 deg), length vs geodesic shooting | "
+          f"{worst_l:.2e} | 0.001")
+    print(f"oracle | ellipsoid wrapping (-9 D, +-35 deg), moment arm vs geodesic shooting | "
+          f"{worst_arm:.2e} | 0.001")
+    assert worst_l < 1e-3 and worst_arm < 1e-3
+    assert worst_l < 1e-10 and worst_arm < 1e-6  # what the method reaches (K = 6)

@@ -1,4 +1,4 @@
-r"""A numerical wrapped path on the ellipsoid: the reference for the plane-section path.
+r"""A numerical wrapped path on the ellipsoid: an independent reference for the plant's path.
 
 The shortest path from the pulley P to the insertion I that does not enter the ellipsoid
 :math:`F(x) = \sum_i (x_i - C_i)^2/a_i^2 - 1 = 0` is a geodesic of the surface from I to a
@@ -13,8 +13,11 @@ integrated here by scipy's DOP853 (rtol 1e-12) from :math:`x(0) = I` with the un
 the pulley, e_2 the surface normal x e_1). Shooting: the two unknowns (:math:`\theta`, the arc
 length :math:`\ell`) solve the two conditions that P lies on the tangent line at
 :math:`x(\ell)` (the part of :math:`P - x(\ell)` normal to :math:`x'(\ell)` vanishes), by
-scipy's least_squares from the plane-section path (:func:`pineye.model.wrapping.
-section_path`: :math:`\theta = 0` and its arc). Then :math:`L = \ell + |P - x(\ell)|`. For a
+scipy's least_squares from :math:`\theta = 0` and the arc of the sphere of radius |I - C|
+(:func:`pineye.model.wrapping.sphere_path`'s closed form). The path wraps when the segment
+P - I enters the ellipsoid at I: :math:`(P - I) \cdot \nabla F(I) < 0`. Nothing here uses
+the plant's ellipsoid path (:func:`pineye.model.wrapping.ellipsoid_path`), which this checks.
+Then :math:`L = \ell + |P - x(\ell)|`. For a
 geodesic the tension at T along (P - T) does the virtual work of the length, so the moment
 arm is :math:`T \times (P - T)/|P - T|` (about the frame's origin).
 """
@@ -26,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..model.globe import surface_ratio
-from ..model.wrapping import section_path
+from ..model.wrapping import sphere_path
 
 
 class NumericalPath(NamedTuple):
@@ -52,24 +55,26 @@ def _geodesic(x0, t0, length, centre, a2):
 
 def numerical_path(pulley, insertion, centre, semi_axes) -> NumericalPath:
     """The shortest wrapped path by geodesic shooting (module docstring), in the ellipsoid's
-    frame (m); straight when the plane-section path is (the segment clears the globe)."""
+    frame (m); straight when the segment P - I clears the ellipsoid."""
     from scipy.optimize import least_squares
 
     p, i, c, semi = (np.asarray(x, dtype=float) for x in (pulley, insertion, centre,
                                                           semi_axes))
     semi = semi * float(surface_ratio(semi, i - c))  # the ellipsoid through the insertion
     a2 = semi**2
-    start = section_path(p, i, c, semi)
-    if not bool(start.wrapped):
-        return NumericalPath(float(start.length), 0.0, i, np.asarray(start.moment_arm), 0.0)
     normal = (i - c) / a2
     normal /= np.linalg.norm(normal)
+    if np.dot(p - i, normal) >= 0:  # the segment clears the (convex) surface
+        d = p - i
+        return NumericalPath(float(np.linalg.norm(d)), 0.0, i,
+                             np.cross(i, d / np.linalg.norm(d)), 0.0)
+    start = sphere_path(p - c, i - c)  # the arc on the sphere through I: a first guess
     toward = p - i
     e1 = toward - np.dot(toward, normal) * normal  # tangent, toward the pulley
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(normal, e1)
-    # the plane section leaves I in the plane of C, I, P: its tangent is e1 only on a sphere,
-    # but it starts the shooting close enough
+    # toward the pulley in the tangent plane: the geodesic's direction on a sphere, close
+    # enough on the globe's ellipsoid to start the shooting
     scale = 1e3  # solve in mm
 
     def end(z):

@@ -60,10 +60,12 @@ What the file cannot carry, it states in its ``<credits>`` note:
   straight segment would cut the globe; on straight paths it is there for display only. A
   wrapping object is shrunk by ``WRAP_CLEARANCE`` (relative, 1e-9: 12 pm) so that the
   insertion, on the sclera, is not inside it by round-off (an import then reads semi-axes
-  1e-9 smaller). pineye wraps an ellipsoid in the plane of centre, pulley and insertion
-  (:mod:`pineye.model.wrapping`), OpenSim by its own method: they agree on a sphere to the
-  clearance, and on the -9 D ellipsoid within 4.3 um in length and 0.6 % in moment arm for
-  the recti (``benchmarks/opensim_wrap.py``);
+  1e-9 smaller). pineye wraps an ellipsoid by the geodesic (:mod:`pineye.model.wrapping`),
+  OpenSim by its own method: they agree on a sphere to the clearance; on the -9 D
+  ellipsoid over the +-35 deg field the lengths agree within 1e-4 (OpenSim's path is 2-3 um
+  shorter than the shortest path outside the surface) and OpenSim's moment arms differ from
+  the geodesic's, pineye's and an independent shooting solver's alike, by up to 0.34 %
+  (recti) and 0.66 % (IO) (``benchmarks/opensim_wrap.py``);
 - **passive-force scale** other than 1 has no Millard parameter: it is refused.
 
 **Import** (:func:`import_osim`). A UPAT-style model — an eye body on a CustomJoint with those
@@ -399,7 +401,11 @@ def export_osim(source, path: str | Path | None = None, *, activations=None,
            "cannot state the rule, and would make the globe do the pulley's work). ")
         + "Paths: "
         + ("origin -> pulley -> insertion, wrapping the globe where the straight segment would "
-           "cut it (PathWrap on the globe's wrap object). " if wrap else
+           "cut it (PathWrap on the globe's wrap object). "
+           + ("" if np.all(semi == semi[0]) else
+              "pineye's wrapped path on the ellipsoid is the geodesic; OpenSim's "
+              "WrapEllipsoid is not one (on the -9 D eye its moment arms differ from the "
+              "geodesic's by up to 0.7 %). ") if wrap else
            "straight origin -> pulley -> insertion, no wrapping (the wrap object is the globe "
            "for display only). ")
         + ("" if not np.any(centre) else

@@ -9,10 +9,10 @@ Each muscle runs origin O -> pulley P (a straight segment, behind the globe) -> 
   (:func:`pineye.model.insertions.held_at`, a study's variant): the segment then keeps its
   line of action and the path is shorter by the arc from A to I along the sclera
   (``Patient.held_arc``, 0 otherwise), as a path lying on the globe would be;
-* ``"wrapped"``: P -> tangent point T -> arc on the sclera -> I wherever the straight segment
-  would cut the globe (:func:`pineye.model.wrapping.section_path`: the ellipsoid of the
-  globe about its geometric centre ``Patient.globe_centre``, in the plane of centre, pulley
-  and insertion), straight where it clears it; the tension acts at the leaving point X
+* ``"wrapped"``: P -> tangent point T -> geodesic arc on the sclera -> I wherever the
+  straight segment would cut the globe (:func:`pineye.model.wrapping.ellipsoid_path`: the
+  shortest path outside the globe's ellipsoid about its geometric centre
+  ``Patient.globe_centre``), straight where it clears it; the tension acts at the leaving point X
   (T wrapped, I otherwise) along :math:`(P - X)/|P - X|`.
 
 The path length is :math:`L = |O - P| + L_{P \to I}` and the moment arm (torque per newton
@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from ..errors import InputError
-from .wrapping import section_path
+from .wrapping import ellipsoid_path
 
 from ..choices import DEFAULT_PATHS, PATHS  # noqa: E402  ("straight", "wrapped"); "straight"
 
@@ -81,7 +81,7 @@ def pulley_segments(R, pulley, patient) -> Segments:
     straight = jnp.linalg.norm(to_pulley, axis=1)
     direction = to_pulley / straight[:, None]
     # wrapped, in the globe frame (where the ellipsoid's axes are x, y, z), rotated back
-    w = jax.vmap(section_path, in_axes=(0, 0, None, None))(
+    w = jax.vmap(ellipsoid_path, in_axes=(0, 0, None, None))(
         pulley @ R, patient.insertion, patient.globe_centre, patient.semi_axes)
     use = w.wrapped
     w_leave = w.leaving_point @ R.T
