@@ -213,7 +213,7 @@ def test_ellipsoid_path_is_the_geodesic_over_the_field():
     """pineye's wrap on the -9 D ellipsoid (13.6 x 12.9 x 12.5 mm) against geodesic shooting
     (pineye.interop.geodesic, scipy: an independent solver), every muscle, active pulleys as
     the plant places them, at primary gaze and the corners of the +-35 deg field: lengths and
-    moment arms within 0.1 % (measured: 2e-13 and 1e-7; the plane section was 0.6 % recti
+    moment arms within 0.1 % (measured: 2e-13 and 6e-11; the plane section was 0.6 % recti
     and 3 % IO off in moment arm). benchmarks/wrap_ellipsoid.py prints the table."""
     import math
 

@@ -57,7 +57,7 @@ exactly when it cuts the section). At the edge T = I and s = 0 from both sides: 
 :math:`\partial L/\partial P = e` are continuous (C1). On a sphere the plane section is the
 great circle: the start solves the equations and the closed form is reproduced to round-off.
 With K = 6 the path agrees with an independent geodesic-shooting solver to ~1e-13 in
-length and ~1e-7 in moment arm (:mod:`pineye.interop.geodesic`; ``benchmarks/wrap_ellipsoid.py``)
+length and ~1e-10 in moment arm (:mod:`pineye.interop.geodesic`; ``benchmarks/wrap_ellipsoid.py``)
 over the +-35 deg field: the tension at T along e then does the virtual work of the length,
 :math:`T \times e = -\partial L/\partial\delta` (tested). A recession moves the insertion
 along the plane section (:mod:`pineye.model.globe`), which on an ellipsoid is not the
@@ -75,7 +75,7 @@ import numpy as np
 from .globe import plane_section, surface_ratio
 
 # The geodesic's shape functions (K, module docstring): the moment arm converges
-# spectrally, ~1e-7 relative at K = 6 against geodesic shooting.
+# spectrally, ~1e-10 relative at K = 6 (collocation) against geodesic shooting.
 _SHAPES = 6
 # Newton steps from the plane section: four reach round-off over the +-35 deg field.
 _NEWTON_STEPS = 4
