@@ -13,6 +13,10 @@ in OpenSim, :func:`pineye.interop.opensim.log_tissue_expressions`). UPAT's law p
 coordinate is measured beside it (pineye solved with it, the same plant otherwise): the
 column "UPAT tissue" is what that choice alone would move.
 
+The same plant of the emmetropic eye on wrapped paths and of the -9 D eye on straight and
+wrapped paths: lengths, moment arms, torques and equilibria (on the -9 D ellipsoid OpenSim's
+WrapEllipsoid is not the geodesic pineye wraps on; that difference is measured and printed).
+
 What OpenSim does not state, and is not in the comparison: pineye's smooth clamp of the LTI
 tension (a PathSpring clamps hard; no muscle here is near slack, the rows agree to 1e-6 PD).
 """
@@ -227,17 +231,20 @@ def test_default_plant_of_other_eyes_and_paths(name, paths):
     gaze = 0.0
     for da in (np.zeros(6), np.array([0.03, 0, 0, 0, 0.02, 0])):
         q_p = _pineye_log_equilibrium(pm.patient, a + da, np.zeros(3))
-        q_o = eye.equilibrium(a + da, q0=q_p)
+        q_o = eye.equilibrium(a + da)  # OpenSim's own Newton from primary gaze
         gaze = max(gaze, float(np.max(np.abs(pd(q_o[:2]) - pd(q_p[:2])))))
     label = f"{name}, {paths}"
-    note = "" if exact else " (not met: OpenSim's WrapEllipsoid is not the geodesic)"
+    def note(value, tol):
+        return " (not met: OpenSim's WrapEllipsoid is not the geodesic)" if value > tol else ""
+
     print(f"\noracle | default plant {label}, path length | {worst['path_length']:.2e} | "
           f"{LENGTH_TOL:g}")
     print(f"oracle | default plant {label}, moment arm | {worst['moment_arm']:.2e} | "
-          f"{LENGTH_TOL:g}{note}")
+          f"{LENGTH_TOL:g}{note(worst['moment_arm'], LENGTH_TOL)}")
     print(f"oracle | default plant {label}, net torque | {worst['torque_log']:.2e} | "
-          f"{TORQUE_TOL:g}{note}")
-    print(f"oracle | default plant {label}, equilibria | {gaze:.2e} PD | {GAZE_TOL_PD}{note}")
+          f"{TORQUE_TOL:g}{note(worst['torque_log'], TORQUE_TOL)}")
+    print(f"oracle | default plant {label}, equilibria | {gaze:.2e} PD | {GAZE_TOL_PD}"
+          f"{note(gaze, GAZE_TOL_PD)}")
     assert worst["path_length"] < LENGTH_TOL
     if exact:
         assert worst["moment_arm"] < LENGTH_TOL and worst["torque_log"] < TORQUE_TOL
