@@ -255,3 +255,25 @@ def test_default_plant_of_other_eyes_and_paths(name, paths):
         assert gaze < GAZE_TOL_PD
     else:
         assert worst["moment_arm"] < 1e-2 and worst["torque_log"] < 2e-2 and gaze < 0.5
+    # plan replays (tolerance 0.3 PD): 25 PD exo and eso planned on this eye, the unoperated
+    # eye under its command and the eye after the 0.5 mm dose under the aligned command,
+    # each OpenSim's own equilibrium from pineye's answer
+    replay = 0.0
+    for kind in ("exo", "eso"):
+        p = plan(25.0, kind, patient=pm)
+        assert p.paths == paths
+        mask = np.eye(6)[MUSCLES.index(p.muscle)]
+        for r_mm, shipped, acts in (
+                (0.0, 25.0 if kind == "exo" else -25.0, p.preop_activations),
+                (p.rounded_recession_mm, p.rounded_residual.horizontal_pd,
+                 p.patient_activations)):
+            a_p = np.array([acts[m] for m in MUSCLES])
+            eye_p = recessed(pm.patient, jnp.asarray(mask), r_mm * 1e-3)
+            q_p = _pineye_log_equilibrium(eye_p, a_p, coordinates_from_clinical(
+                np.radians((math.degrees(math.atan(shipped / 100)), 0, 0))))
+            q_o = opensim_eye(eye_p, a_p).equilibrium(a_p, q0=q_p)
+            h_o = _pd(np.asarray(clinical_from_coordinates(q_o))[0])
+            replay = max(replay, abs(h_o - shipped))
+    print(f"oracle | default plant {label}, plans replayed (25 PD exo, eso) | {replay:.2e} PD"
+          f" | 0.3{note(replay, 0.3)}")
+    assert replay < (0.3 if exact else 0.5)
