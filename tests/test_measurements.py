@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from pineye.clinical.reports import format_fit
 from pineye.errors import InputError
 from pineye.surgery import fit, measurements as M, planning
 
@@ -172,7 +173,7 @@ def test_unidentified_parameters_are_reduced_or_refused(monkeypatch):
     assert any("vertical_offset_deg not identified" in n for n in f.notes)
     assert f.parameters["horizontal_offset_deg"] == pytest.approx(12.0, abs=1e-5)
     assert "1 of 2" in f.identifiability
-    assert "not identified" in fit.format_fit(f)
+    assert "not identified" in format_fit(f)
     monkeypatch.setattr(fit, "MIN_SENSITIVITY_PD", 1e6)
     from pineye.errors import NoSolutionError
 

@@ -12,7 +12,8 @@ from pineye.surgery.planning import plan
 from pineye.model.plant import muscle_state
 from pineye.surgery.kernels import resected
 from pineye.surgery.operations import default_resection_caps_mm
-from pineye.surgery.procedures import format_alternatives, format_procedure_plan, plan_procedure, two_muscle_alternatives
+from pineye.clinical.reports import format_alternatives, format_procedure_plan
+from pineye.surgery.procedures import plan_procedure, two_muscle_alternatives
 from pineye.errors import InputError, PineyeError
 
 MR = jnp.eye(6)[1]

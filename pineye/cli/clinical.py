@@ -220,7 +220,8 @@ def cmd_ninegaze(args) -> str:
 
 
 def cmd_procedure(args) -> str:
-    from ..surgery.procedures import format_procedure_plan, plan_procedure
+    from ..clinical.reports import format_procedure_plan
+    from ..surgery.procedures import plan_procedure
 
     result = plan_procedure(args.deviation, args.kind, args.procedure,
                             lateral_deg=args.lateral, **_common_kwargs(args),
@@ -265,7 +266,8 @@ def unilateral_outputs(p, *, lateral_deg: float, patient=None) -> tuple:
     model choices. ``patient`` overrides the plan's patient (a PatientModel held in memory,
     as the web page's)."""
     from ..clinical.ninegaze import incomitance_report
-    from ..surgery.procedures import format_alternatives, two_muscle_alternatives
+    from ..clinical.reports import format_alternatives
+    from ..surgery.procedures import two_muscle_alternatives
 
     report = incomitance_report(p, lateral_deg=lateral_deg, patient=patient)
     alternatives = (two_muscle_alternatives(p, patient=patient, lateral_deg=lateral_deg)
@@ -284,7 +286,8 @@ def plan_command(args) -> str:
     incomitance of every plan, and the two-muscle alternatives of a unilateral plan beyond
     its cap. Works with or without the flags of :func:`add_plan_procedure_flags`."""
     from ..surgery.planning import plan
-    from ..surgery.procedures import format_procedure_plan, plan_procedure
+    from ..clinical.reports import format_procedure_plan
+    from ..surgery.procedures import plan_procedure
 
     from .decide import prepare
 

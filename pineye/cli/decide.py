@@ -103,7 +103,7 @@ def decision_outputs(args, plan) -> tuple[dict, str]:
         measured_plan(args)
         mp = args._measured_plan
     if mp is not None:
-        from ..surgery.fit import format_fit
+        from ..clinical.reports import format_fit
 
         out["measurement_fit"] = mp.fit.to_dict()
         text += "\n" + format_fit(mp.fit)

@@ -31,6 +31,7 @@ from ..cli import decide as _cli_decide
 from ..cli import run as _cli
 from ..clinical import hess as _hess
 from ..clinical import ninegaze as _clinical
+from ..clinical.reports import format_procedure_plan
 from ..errors import InputError, NoSolutionError
 from ..model import variants as _variants
 from ..model.patient import load_patient_text, to_urdf
@@ -482,7 +483,7 @@ def _compute(req: PlanRequest, clinical: bool = True) -> PlanResult:
                                        options=req.model_options(),
                                        **{k: v for k, v in extra.items() if v is not None})
         plan_json, planned = r.to_dict(), r
-        text = _procedures.format_procedure_plan(r)
+        text = format_procedure_plan(r)
         ops, case, description = r.operations_performed(), r.case, r.description
         doses = [(f"{d.muscle} {d.action} ({d.eye} eye, {d.side})", d.rounded_mm, d.exact_mm,
                   d.cap_mm, d.exceeds_cap) for d in r.doses]
