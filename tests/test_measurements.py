@@ -233,7 +233,7 @@ def test_cli_fits_the_field_and_names_the_kind(tmp_path, capsys):
     assert cli.main(["plan", "--exo", "--measurements", str(f), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["pathology"] == "comitant"
-    assert d["measurement_fit"]["pathology_kind"] == "comitant"
+    assert d["measurement_fit"]["pathology"] == "comitant"
     assert d["innervation_offset_deg"] == pytest.approx(
         d["measurement_fit"]["parameters"]["horizontal_offset_deg"])
     assert d["recession_mm"] == pytest.approx(d["measurement_fit"]["recession_mm"])

@@ -75,7 +75,7 @@ def test_two_muscle_alternatives_respect_every_cap_and_correct_35pd(plan35, alte
     assert plan35.exceeds_cap
     bil, rr = alternatives35["bilateral"], alternatives35["recess-resect"]
     for r in (bil, rr):
-        assert r.within_caps and r.residual_at_caps is None
+        assert not r.exceeds_cap and r.residual_at_cap is None
         for d in r.doses:
             assert d.rounded_mm <= d.cap_mm and d.exact_mm <= d.cap_mm
             assert d.rounded_mm % 0.5 == 0
@@ -134,10 +134,10 @@ def test_procedure_text_names_each_eyes_pathology(alternatives35):
 
 def test_tight_caps_leave_a_residual_and_are_never_exceeded():
     rr = plan_procedure(35.0, "exo", "recess-resect", cap_mm=5.0, resect_cap_mm=2.0)
-    assert not rr.within_caps
+    assert rr.exceeds_cap
     assert rr.doses[0].rounded_mm <= 5.0 and rr.doses[1].rounded_mm <= 2.0
     assert rr.doses[0].exceeds_cap
-    assert rr.residual_at_caps.horizontal_pd > 1.0  # under-corrected exotropia
+    assert rr.residual_at_cap.horizontal_pd > 1.0  # under-corrected exotropia
     assert all(not c.feasible for c in rr.candidates)
     assert "No recess-resect within the caps" in rr.advice
 
@@ -161,7 +161,7 @@ def test_cli_procedure(capsys):
     assert cli.main(["procedure", "--procedure", "bilateral", "--deviation", "35", "--exo",
                      "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
-    assert d["procedure"] == "bilateral" and d["within_caps"]
+    assert d["procedure"] == "bilateral" and not d["exceeds_cap"]
     assert "case" not in d
     assert cli.main(["procedure", "--procedure", "recess-resect", "--deviation", "35",
                      "--exo", "--share", "0.4"]) == 2

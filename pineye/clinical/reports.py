@@ -35,8 +35,8 @@ def format_procedure_plan(result: ProcedurePlan) -> str:
             + ("EXCEEDED" if d.exceeds_cap else "respected"))
     lines += [f"  residual at the exact doses: {_dev(result.residual)}",
               f"  residual at the grid doses:  {_dev(result.rounded_residual)}"]
-    if result.residual_at_caps is not None:
-        lines.append(f"  residual at the caps:        {_dev(result.residual_at_caps)}")
+    if result.residual_at_cap is not None:
+        lines.append(f"  residual at the caps:        {_dev(result.residual_at_cap)}")
     if result.candidates:
         lines += ["", f"  split search (criterion: {result.criterion}; PD at the exact recession):",
                   "    resect mm  recess mm  right-left PD  primary-vs-lateral PD"]
@@ -58,7 +58,7 @@ def format_alternatives(results) -> str:
     """One line per two-muscle alternative (for a unilateral plan beyond its cap)."""
     lines = []
     for r in results:
-        state = "within caps" if r.within_caps else "BEYOND caps"
+        state = "BEYOND caps" if r.exceeds_cap else "within caps"
         lines.append(f"  {r.description} ({state}): leaves "
                      f"{r.rounded_residual.horizontal_pd:+.2f} PD; lateral incomitance "
                      f"{r.incomitance.postop.right_minus_left_pd:+.1f} PD right minus left")
@@ -79,7 +79,7 @@ def format_fit(f: MeasurementFit) -> str:
         return f"{n} = {v:+.4f} {u}" + ("  (SD not estimable)" if sd is None
                                           else f" +- {sd:.4f} {u} (1 SD)")
 
-    kind = KIND_TEXT[f.pathology_kind].format(m=f.pathology_muscle)
+    kind = KIND_TEXT[f.pathology].format(m=f.pathology_muscle)
     lines = [f"  pathology fitted to the measured field: {kind}",
              f"    {f.n_values} values, gazes {f.lateral_deg:g} deg lateral / "
              f"{f.vertical_deg:g} deg vertical"]

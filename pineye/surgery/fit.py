@@ -187,7 +187,7 @@ class MeasurementFit(Record):
     Attributes:
 
     - ``patient``; ``kind`` ("exo"/"eso"); ``muscle``: the operated muscle;
-      ``pathology_kind``: "comitant", "overacting" or "paretic"; ``pathology_muscle``: the
+      ``pathology``: "comitant", "overacting" or "paretic"; ``pathology_muscle``: the
       muscle whose F_max is fitted (None: comitant).
     - ``parameters``: name -> fitted value, in the unit ``parameter_units`` gives (deg for
       the comitant offsets, a dimensionless multiple for a force ratio); ``parameter_sd``:
@@ -210,7 +210,7 @@ class MeasurementFit(Record):
     patient: str
     kind: str
     muscle: str
-    pathology_kind: str
+    pathology: str
     pathology_muscle: str | None
     parameters: dict[str, float]
     parameter_sd: dict[str, float | None]
@@ -453,7 +453,7 @@ def _fit_field(measurements, kind, opts: ModelOptions, patient, muscle=None):
                                              path.pathology_mask)
     fit = MeasurementFit(
         patient=pm.name if pm.path is None else str(pm.path), kind=kind, muscle=muscle,
-        pathology_kind=pathology, pathology_muscle=carrier_name,
+        pathology=pathology, pathology_muscle=carrier_name,
         parameters={params[j].name: float(x[j] * params[j].scale) for j in active},
         parameter_sd=sd, parameter_units={q.name: q.unit for q in params},
         fixed_parameters=fixed, n_values=m_used, n_parameters=len(active),

@@ -152,9 +152,9 @@ class ProcedurePlan(Record):
     :class:`MuscleDose` per operated muscle (exact and 0.5 mm grid amounts, chord and cap,
     mm); ``residual``: the primary-gaze relative
     :class:`~pineye.surgery.planning.Deviation` at the exact doses; ``rounded_residual``:
-    at the grid doses (what the post-operative tables use); ``within_caps``: every dose
-    within its cap; ``residual_at_caps``: the deviation left at the caps (None within
-    them); ``criterion``: how a recess-resect pair was chosen (None otherwise);
+    at the grid doses (what the post-operative tables use); ``exceeds_cap``: a dose
+    beyond its cap (as :attr:`Plan.exceeds_cap`); ``residual_at_cap``: the deviation left
+    at the caps (None within them); ``criterion``: how a recess-resect pair was chosen (None otherwise);
     ``candidates``: the :class:`SplitCandidate` pairs searched; ``incomitance``: the
     :class:`~pineye.surgery.incomitance.IncomitanceReport` of the grid doses;
     ``advice``; ``assumptions``; ``wall_time_s`` (s); ``force_law``, ``paths``,
@@ -174,8 +174,8 @@ class ProcedurePlan(Record):
     doses: list
     residual: Deviation
     rounded_residual: Deviation
-    within_caps: bool
-    residual_at_caps: Deviation | None
+    exceeds_cap: bool
+    residual_at_cap: Deviation | None
     criterion: str | None
     candidates: list
     incomitance: IncomitanceReport
@@ -239,7 +239,7 @@ def _result(procedure, description, case, pm, pulleys, eyes, doses, residual, ro
         procedure=procedure, description=description, patient=patient_label(pm), side=pm.side,
         kind=case.kind, deviation_pd=case.deviation_pd, pulleys=pulleys, alpha=case.alpha,
         tone=case.tone, eyes=eyes, doses=doses, residual=residual, rounded_residual=rounded,
-        within_caps=within, residual_at_caps=at_caps, criterion=criterion,
+        exceeds_cap=not within, residual_at_cap=at_caps, criterion=criterion,
         candidates=candidates, incomitance=inc, advice=advice, assumptions=assumptions,
         wall_time_s=time.perf_counter() - t_start, case=case,
         force_law=force_law_name(pm.patient), paths=paths_name(pm.patient),
