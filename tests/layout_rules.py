@@ -34,7 +34,7 @@ from pathlib import Path
 RANK = {
     "errors": 0, "version": 0, "data": 0, "choices": 0,
     "units": 1, "inputs": 1, "records": 1,
-    "checks": 2, "datafiles": 2,
+    "checks": 2, "datafiles": 2, "exported": 2,
     "outputs": 3, "options": 3,
     "model": 4,
     "solvers": 5, "interop": 5,

@@ -56,6 +56,9 @@ def enable(directory: str | os.PathLike | None = None) -> Path:
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    from .. import exported
+
+    exported.enable(path.with_name(path.name + "-exported"))  # the traced programs too
     return path
 
 

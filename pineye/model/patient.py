@@ -41,6 +41,7 @@ import pinocchio as pin
 from . import globe
 from .forcelaw import DEFAULT_FORCE_LAW, ForceLaw, make_force_law
 from .objective import ActivationObjective, make_objective
+from .. import exported
 from .paths import DEFAULT_PATHS, check_paths, primary_path_lengths
 from .muscle import ForceLengthCurves, load_curves, normalised_fibre_length
 from ..errors import InputError, PatientFileError
@@ -450,6 +451,12 @@ def build_pinocchio_model(text: str, spec: PatientSpec) -> pin.Model:
     return model
 
 
+#: the primary-gaze path lengths of a new patient (both path choices: the LTI law's
+#: references), eager in the library, exported where the command line enables it
+_primary_lengths = exported.program(primary_path_lengths, "primary_path_lengths",
+                                    static_argnames=("paths",), eager_without_directory=True)
+
+
 def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthCurves,
                        force_law: str = DEFAULT_FORCE_LAW, paths: str = DEFAULT_PATHS
                        ) -> Patient:
@@ -488,7 +495,7 @@ def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthC
         objective=make_objective(),
         paths=check_paths(paths),
     )
-    straight, wrapped = (normalised_fibre_length(primary_path_lengths(patient, k), slack, l_opt)
+    straight, wrapped = (normalised_fibre_length(_primary_lengths(patient, paths=k), slack, l_opt)
                          for k in ("straight", "wrapped"))
     return patient.replace(law=make_force_law(force_law, straight, wrapped))
 

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .. import exported
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -93,7 +94,7 @@ def gaze_qp(R, patient, tone):
     return A, b, tone_target(R, tone, patient.objective, arm0)
 
 
-jit_gaze_qp = jax.jit(gaze_qp)
+jit_gaze_qp = exported.program(gaze_qp, "gaze_qp")  # jitted; exported: pineye.exported
 
 
 def qp_matrices(A, b, alpha: float, tone=0.0):

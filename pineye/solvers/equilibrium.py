@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from .. import exported
 import jax
 import jax.numpy as jnp
 
@@ -182,11 +183,14 @@ def deviation_derivative(eq, activations, patient_at, x, side):
     return side * (g[0] * dg[2] - g[2] * dg[0]) / (g[0] ** 2 + g[2] ** 2)
 
 
-@jax.jit
-def equilibrium_deviation(activations, patient, R0):
-    """The equilibrium from ``R0`` and its (horizontal, vertical, torsion) Fick angles in rad,
-    clinical signs (+ horizontal = abducted, + torsion = extorted, for either eye): one
-    compiled program shared by the planners and the version gazes."""
+def _equilibrium_deviation(activations, patient, R0):
     eq = equilibrium(activations, patient, R0)
     h, v, t = fick_from_rotation(eq.rotation)
     return eq, jnp.array([patient.side * h, v, patient.side * t])
+
+
+#: equilibrium_deviation(activations, patient, R0): the equilibrium from ``R0`` and its
+#: (horizontal, vertical, torsion) Fick angles in rad, clinical signs (+ horizontal =
+#: abducted, + torsion = extorted, for either eye): one compiled program shared by the
+#: planners and the version gazes (exported across processes: pineye.exported)
+equilibrium_deviation = exported.program(_equilibrium_deviation, "equilibrium_deviation")

@@ -40,6 +40,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .. import exported
 from ..solvers.boxqp import gaze_activations
 from ..solvers.result import SolverResult
 from ..units import MM
@@ -116,7 +117,9 @@ def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, a
 
 
 #: The compiled planner (static: whether the pathology is comitant).
-jit_plan_program = jax.jit(plan_program, static_argnames=("comitant",))
+#: the plan program jitted; exported and reloaded across processes where the command line
+#: enables it (pineye.exported)
+jit_plan_program = exported.program(plan_program, "plan_program", static_argnames=("comitant",))
 
 
 @partial(jax.jit, static_argnames=("comitant",))

@@ -1,0 +1,69 @@
+"""pineye.exported: a program exported once and loaded by a later process gives the jitted
+function's results; without a directory it is the jitted function; a changed package or a
+new argument structure exports anew."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pineye import exported
+
+
+def _f(x, p, *, scale):
+    return {"y": jnp.sin(x) * p["a"] * scale, "n": jnp.sum(x)}
+
+
+@pytest.fixture
+def folder(tmp_path):
+    yield exported.enable(tmp_path / "exported")
+    exported.disable()
+
+
+def test_export_then_load_gives_the_jitted_results(folder):
+    x, p = jnp.linspace(0.0, 1.0, 5), {"a": jnp.asarray(2.0)}
+    want = jax.jit(_f, static_argnames="scale")(x, p, scale=3.0)
+    first = exported.program(_f, "f", static_argnames=("scale",))
+    got = first(x, p, scale=3.0)  # exports
+    files = sorted(folder.glob("f-*" + exported.SUFFIX))
+    assert len(files) == 1
+    later = exported.program(_f, "f", static_argnames=("scale",))  # a new process's object
+    again = later(x, p, scale=3.0)  # loads the file, traces nothing of _f
+    for out in (got, again):
+        np.testing.assert_allclose(out["y"], want["y"], rtol=0, atol=0)
+        assert float(out["n"]) == float(want["n"])
+    later(x, p, scale=4.0)  # another static value: another program
+    later(jnp.zeros(7), p, scale=3.0)  # another shape: another program
+    assert len(list(folder.glob("f-*" + exported.SUFFIX))) == 3
+
+
+def test_a_changed_package_does_not_load_an_old_program(folder, monkeypatch):
+    x, p = jnp.ones(3), {"a": jnp.asarray(1.0)}
+    exported.program(_f, "g", static_argnames=("scale",))(x, p, scale=1.0)
+    monkeypatch.setattr(exported, "package_fingerprint", lambda: "another version")
+    exported.program(_f, "g", static_argnames=("scale",))(x, p, scale=1.0)
+    assert len(list(folder.glob("g-*" + exported.SUFFIX))) == 2
+
+
+def test_without_a_directory_and_under_a_transformation_it_is_the_function(tmp_path):
+    exported.disable()
+    prog = exported.program(_f, "h", static_argnames=("scale",))
+    x, p = jnp.ones(3), {"a": jnp.asarray(2.0)}
+    np.testing.assert_allclose(prog(x, p, scale=1.0)["y"], 2.0 * np.sin(1.0))
+    exported.enable(tmp_path / "e")
+    try:
+        grad = jax.grad(lambda a: prog(x, {"a": a}, scale=1.0)["y"].sum())(jnp.asarray(2.0))
+        assert float(grad) == pytest.approx(3 * np.sin(1.0))  # traced: the jitted function
+        assert not list((tmp_path / "e").glob("*"))
+    finally:
+        exported.disable()
+
+
+def test_an_unreadable_file_falls_back_to_the_jitted_function(folder):
+    x, p = jnp.ones(2), {"a": jnp.asarray(1.0)}
+    prog = exported.program(_f, "k", static_argnames=("scale",))
+    prog(x, p, scale=1.0)
+    (path,) = folder.glob("k-*" + exported.SUFFIX)
+    path.write_bytes(b"not a program")
+    out = exported.program(_f, "k", static_argnames=("scale",))(x, p, scale=1.0)
+    np.testing.assert_allclose(out["y"], np.sin(1.0))
