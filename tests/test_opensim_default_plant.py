@@ -70,15 +70,19 @@ def _fick_net_q(q, a, patient):
 _fick_jacobian = jax.jit(jax.jacfwd(_fick_net_q))
 
 
-def pineye_fick_equilibrium(patient, a, q0):
-    q = jnp.asarray(q0, dtype=float)
-    a = jnp.asarray(a, dtype=float)
+def _coordinate_newton(net_q, jacobian, patient, a, q0):
+    """Newton on the coordinates q for net_q(q, a, patient) = 0 (N·m), from q0."""
+    q, a = jnp.asarray(q0, dtype=float), jnp.asarray(a, dtype=float)
     for _ in range(30):
-        Q = _fick_net_q(q, a, patient)
+        Q = net_q(q, a, patient)
         if float(jnp.linalg.norm(Q)) < 1e-13:
             break
-        q = q - jnp.linalg.solve(_fick_jacobian(q, a, patient), Q)
+        q = q - jnp.linalg.solve(jacobian(q, a, patient), Q)
     return np.asarray(q)
+
+
+def pineye_fick_equilibrium(patient, a, q0):
+    return _coordinate_newton(_fick_net_q, _fick_jacobian, patient, a, q0)
 
 
 def opensim_eye(patient, a):
@@ -202,13 +206,7 @@ _log_jacobian = jax.jit(jax.jacfwd(_log_net_q))
 
 
 def _pineye_log_equilibrium(patient, a, q0):
-    q, a = jnp.asarray(q0, dtype=float), jnp.asarray(a, dtype=float)
-    for _ in range(30):
-        Q = _log_net_q(q, a, patient)
-        if float(jnp.linalg.norm(Q)) < 1e-13:
-            break
-        q = q - jnp.linalg.solve(_log_jacobian(q, a, patient), Q)
-    return np.asarray(q)
+    return _coordinate_newton(_log_net_q, _log_jacobian, patient, a, q0)
 
 
 @pytest.mark.parametrize("name,paths", [("emmetropic", "wrapped"), ("myopic_-9D", "straight"),
