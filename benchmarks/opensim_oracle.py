@@ -18,7 +18,8 @@ from pineye.interop.opensim import export_osim
 from pineye.interop.oracle import OpenSimEye, agreement, format_agreement
 from pineye.model.muscle import load_curves
 from pineye.model.patient import MUSCLES, SHIPPED_PATIENTS_DIR, load_patient
-from pineye.surgery.planning import healthy_activations, plan
+from pineye.surgery.planning import plan
+from pineye.surgery.stepwise import healthy_activations
 from pineye.surgery.pathology import with_force_ratio
 from pineye.surgery.recession import recessed
 from pineye.interop.tabulate_curves import DENSE_FILE

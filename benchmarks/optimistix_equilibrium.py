@@ -25,9 +25,9 @@ def main() -> None:
     from pineye.solvers.activation import activations_holding_gaze
     from pineye.solvers.equilibrium import TORQUE_TOLERANCE_NM, equilibrium_without_tangent
     from pineye.solvers.versions import listing_rotation
-    from pineye.surgery import planning
+    from pineye.surgery import arguments
 
-    p = planning.resolve_patient(None).patient
+    p = arguments.resolve_patient(None).patient
     a = jnp.asarray(activations_holding_gaze(listing_rotation(0.3, 0.1), p).activations)
 
     def own(a, p):

@@ -20,7 +20,8 @@ from pineye.cli.studies import format_validation
 from pineye.clinical.describe import arcs_of_contact_mm
 from pineye.clinical.ninegaze import nine_gaze
 from pineye.studies.validation import validate
-from pineye.surgery.planning import plan, resolve_patient
+from pineye.surgery.arguments import resolve_patient
+from pineye.surgery.planning import plan
 
 
 def main(argv=None):

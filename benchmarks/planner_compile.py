@@ -27,14 +27,14 @@ def main() -> None:
     import jax
     import jax.numpy as jnp
 
-    from pineye.surgery import kernels, planner, planning
+    from pineye.surgery import arguments, calibrations, kernels, planner, planning, stepwise
     from pineye.surgery.pathology import FORCE_RATIO_RANGE
     from pineye.solvers.activation import jit_gaze_qp
 
-    pm = planning.resolve_patient(None)
+    pm = arguments.resolve_patient(None)
     p = pm.patient
-    tone = planning.default_tone()
-    mask = planning.MUSCLE_MASKS["LR"]
+    tone = calibrations.default_tone()
+    mask = stepwise.MUSCLE_MASKS["LR"]
     target = math.atan(0.25)
     args = (p, target, mask, mask, np.asarray(FORCE_RATIO_RANGE), 10.0, 1e-3, tone)
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")

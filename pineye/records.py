@@ -1,6 +1,6 @@
 """The one serialisation of pineye's results: :class:`Record` and :func:`json_safe`.
 
-Every public result type (a frozen dataclass: a :class:`~pineye.surgery.planning.Plan`, a
+Every public result type (a frozen dataclass: a :class:`~pineye.surgery.results.Plan`, a
 :class:`~pineye.clinical.ninegaze.NineGaze`, a
 :class:`~pineye.surgery.fit.MeasurementFit`, ...) derives from :class:`Record`, which gives
 it the same two methods:

@@ -69,7 +69,7 @@ def test_backends_agree_with_proxsuite(result):
 
 
 def test_both_tones_and_default_alpha_hold_the_gaze(result):
-    from pineye.surgery.planning import default_tone
+    from pineye.surgery.calibrations import default_tone
 
     assert result["tones"] == (default_tone(), 0.0)
     ia = ALPHAS.index(1e-3)

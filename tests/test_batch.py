@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pineye.surgery import baseline, batch, planning
+from pineye.surgery import arguments, baseline, batch, calibrations, planning
 from pineye.errors import InputError, PineyeError
 
 N = 3
@@ -19,7 +19,7 @@ N = 3
 
 @pytest.fixture(scope="module")
 def pm():
-    return planning.resolve_patient(None)
+    return arguments.resolve_patient(None)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_patients_differ_and_plans_follow(cohort, batch_plan):
 
 
 def test_batched_qp_equals_proxsuite_loop(cohort):
-    tone = planning.default_tone()
+    tone = calibrations.default_tone()
     a_b, ok_b, it_b, _ = batch.batch_activations(cohort.patients, tone=tone, qp="batched")
     a_l, ok_l, it_l, _ = batch.batch_activations(cohort.patients, tone=tone, qp="loop")
     assert ok_b.all() and ok_l.all()

@@ -19,7 +19,7 @@ from pineye.solvers.activation import DEFAULT_TONE, activations_holding_gaze
 from pineye.solvers.boxqp import gaze_activations
 from pineye.solvers.result import SolverResult
 from pineye.solvers.versions import listing_rotation_array
-from pineye.surgery import planning
+from pineye.surgery import arguments, calibrations, planning, results, stepwise
 from pineye.surgery.operations import recession_cap_mm
 from pineye.surgery.pathology import DEFAULT_PATHOLOGY
 
@@ -72,8 +72,8 @@ def test_jax_qp_agrees_with_proxsuite_on_every_activation(objective):
 
 
 def _reference(d, kind, pathology, pm):
-    muscle = planning.KINDS[kind]
-    tone, source = planning.resolve_tone()
+    muscle = arguments.KINDS[kind]
+    tone, source = calibrations.resolve_tone()
     return planning.plan_reference(pm, muscle, kind, float(d), recession_cap_mm(muscle),
                                    pathology, alpha=1e-3, tone=tone, tone_source=source)
 
@@ -118,16 +118,16 @@ def test_compiled_simulate_agrees_with_the_host_pipeline(r, d, kind, eye):
     command (horizontal recti of gaze + offset, cyclovertical muscles of primary gaze:
     pineye.model.innervation), both as the host pipeline computes them."""
     pm = _eyes()[eye]
-    muscle = planning.KINDS[kind]
-    tone, _ = planning.resolve_tone()
+    muscle = arguments.KINDS[kind]
+    tone, _ = calibrations.resolve_tone()
     sim = planning.simulate(r, d, kind, patient=pm)
-    act = planning.healthy_activations(pm, alpha=1e-3, tone=tone, solver="proxsuite")
-    path = planning.explain_deviation(pm, act.activations, muscle, kind, d, "comitant",
+    act = stepwise.healthy_activations(pm, alpha=1e-3, tone=tone, solver="proxsuite")
+    path = stepwise.explain_deviation(pm, act.activations, muscle, kind, d, "comitant",
                                       alpha=1e-3, tone=tone, solver="proxsuite")
-    mask = planning.MUSCLE_MASKS[muscle]
-    after = planning.simulate_recessions(pm, path.activations, mask, 1.0, [r] * 3,
+    mask = stepwise.MUSCLE_MASKS[muscle]
+    after = stepwise.simulate_recessions(pm, path.activations, mask, 1.0, [r] * 3,
                                          path.pathology_mask)[0]
-    before = planning.simulate_recessions(pm, path.unoperated_activations, mask, 1.0,
+    before = stepwise.simulate_recessions(pm, path.unoperated_activations, mask, 1.0,
                                           [0.0] * 3, path.pathology_mask)[0]
     for got, want in ((sim.before, before), (sim.after, after)):
         for f in ("horizontal_pd", "vertical_pd", "torsion_deg"):
@@ -155,7 +155,7 @@ def test_every_solve_returns_a_solver_result(patient, healthy_activations):
     from pineye.surgery.kernels import jit_fit_force_ratio, jit_fit_recession
 
     eq = equilibrium(healthy_activations, patient)
-    mask = planning.MUSCLE_MASKS["LR"]
+    mask = stepwise.MUSCLE_MASKS["LR"]
     fit = jit_fit_force_ratio(patient, healthy_activations, mask, jnp.asarray(0.2), (0.25, 4.0))
     rec = jit_fit_recession(patient, healthy_activations, mask)
     for result in (eq, fit, rec):
@@ -170,9 +170,9 @@ def test_every_solve_returns_a_solver_result(patient, healthy_activations):
 
 def test_options_have_one_set_of_defaults():
     assert ModelOptions().pathology == DEFAULT_PATHOLOGY
-    fields = {f.name: f.default for f in dataclasses.fields(planning.Plan)}
+    fields = {f.name: f.default for f in dataclasses.fields(results.Plan)}
     assert fields["pathology"] == DEFAULT_PATHOLOGY
-    assert {f.name: f.default for f in dataclasses.fields(planning.Simulation)}[
+    assert {f.name: f.default for f in dataclasses.fields(results.Simulation)}[
         "pathology"] == DEFAULT_PATHOLOGY
     assert hash(ModelOptions()) == hash(DEFAULT_OPTIONS)
     assert model_options(None, pathology="paretic") == ModelOptions(pathology="paretic")

@@ -21,7 +21,9 @@ from pineye.model.plant import activation_torque_map, muscle_state, net_torque
 from pineye.solvers.versions import listing_rotation
 from pineye.studies import plantchecks
 from pineye.studies.comitance import comitance_study
-from pineye.surgery.planning import healthy_activations, plan, resolve_patient
+from pineye.surgery.arguments import resolve_patient
+from pineye.surgery.planning import plan
+from pineye.surgery.stepwise import healthy_activations
 
 
 def _h(table, name):
@@ -73,7 +75,7 @@ def test_mechanism_hill_recessed_lr_has_no_active_force_in_abduction(hill):
     # (overacting, Hill) the LR at the 25 deg abduction target sits at ~0.557 l_opt where
     # the Hill active curve is ~0 (f_A ~0.004; the fellow eye's LR 0.51).
     from pineye.surgery.kernels import jit_recessed, jit_with_force_ratio
-    from pineye.surgery.planning import MUSCLE_MASKS
+    from pineye.surgery.stepwise import MUSCLE_MASKS
 
     p = plan(25, "exo", pathology="overacting", force_law="hill", tone=0.094358)
     m = MUSCLE_MASKS["LR"]
@@ -460,7 +462,7 @@ def test_a_held_path_keeps_its_line_of_action_and_loses_the_recession_arc(lti):
     12 mm sphere); the model's free straight path instead swings to the new insertion."""
     from pineye.model.insertions import held_at
     from pineye.surgery.kernels import jit_recessed
-    from pineye.surgery.planning import MUSCLE_MASKS
+    from pineye.surgery.stepwise import MUSCLE_MASKS
 
     p = lti.patient
     assert np.max(np.abs(np.asarray(held_at(p, p).held_arc))) < 1e-15

@@ -1341,7 +1341,8 @@ def test_the_dose_response_check_refuses_a_dose_that_needs_no_more(patient_model
     (the 60 PD plan given 3 mm more: 61 PD then needs less recession) refuses it."""
     import dataclasses
 
-    from pineye.surgery.planning import check_dose_response, healthy_activations
+    from pineye.surgery.planning import check_dose_response
+    from pineye.surgery.stepwise import healthy_activations
 
     result = pineye.plan(60.0, "exo", patient=patient_model)
     act = healthy_activations(patient_model, alpha=result.alpha, tone=result.tone)

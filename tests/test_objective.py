@@ -23,7 +23,8 @@ from pineye.solvers.activation import (activations_holding_gaze, gaze_qp, jit_ga
                                        kkt_residual, qp_matrices, solve_activation_qp)
 from pineye.solvers.versions import listing_rotation
 from pineye.surgery import batch
-from pineye.surgery.planning import default_tone, resolve_patient
+from pineye.surgery.arguments import resolve_patient
+from pineye.surgery.calibrations import default_tone
 
 LR, MR = 0, 1
 

@@ -42,7 +42,8 @@ from pineye.model.patient import MUSCLES, load_patient  # noqa: E402
 from pineye.model.plant import muscle_state, orbital_torque  # noqa: E402
 from pineye.solvers.versions import eye_command, nine_gaze_positions  # noqa: E402
 from pineye.surgery.cases import eyes_in_version  # noqa: E402
-from pineye.surgery.planning import healthy_activations, plan  # noqa: E402
+from pineye.surgery.planning import plan# noqa: E402
+from pineye.surgery.stepwise import healthy_activations# noqa: E402
 from pineye.surgery.procedures import plan_procedure  # noqa: E402
 from pineye.surgery.recession import recessed  # noqa: E402
 

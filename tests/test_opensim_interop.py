@@ -184,7 +184,7 @@ def test_the_export_carries_the_force_law():
 def test_cli_export_is_the_api_export(tmp_path, paths):
     """``pineye export --osim F --paths P`` writes what the API writes for the same patient."""
     from pineye.cli import main
-    from pineye.surgery.planning import healthy_activations
+    from pineye.surgery.stepwise import healthy_activations
 
     out = tmp_path / f"{paths}.osim"
     assert main(["export", "--osim", str(out), "--paths", paths]) == 0

@@ -23,7 +23,8 @@ from pineye.interop.tabulate_curves import DENSE_FILE  # noqa: E402
 from pineye.model.muscle import load_curves  # noqa: E402
 from pineye.surgery.pathology import with_force_ratio  # noqa: E402
 from pineye.model.patient import MUSCLES, SHIPPED_PATIENTS_DIR, load_patient  # noqa: E402
-from pineye.surgery.planning import healthy_activations, plan  # noqa: E402
+from pineye.surgery.planning import plan# noqa: E402
+from pineye.surgery.stepwise import healthy_activations# noqa: E402
 from pineye.surgery.recession import recessed  # noqa: E402
 
 LENGTH_TOL = 5e-3

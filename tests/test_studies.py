@@ -12,7 +12,7 @@ from pineye.errors import NoSolutionError
 
 from pineye import cli
 
-from pineye.surgery import planning
+from pineye.surgery import arguments, calibrations, planning
 from pineye.solvers.activation import DEFAULT_TONE
 from pineye.studies import calibration, clinical, figures, myopia, sensitivity, validation
 from pineye.studies.clinical import interval_error, intervals
@@ -157,7 +157,7 @@ def test_validation_needs_lr_exotropia_intervals(tmp_path):
 
 
 def test_calibration_is_reproducible_and_fits_only_the_tone(tmp_path):
-    before_patient = planning.resolve_patient(None).patient
+    before_patient = arguments.resolve_patient(None).patient
     f_max = np.asarray(before_patient.f_max).copy()
     runs = []
     for k in range(2):
@@ -182,7 +182,7 @@ def test_calibration_is_reproducible_and_fits_only_the_tone(tmp_path):
     # the regression tolerance, 1e-6 mm); the plant is unchanged
     p = planning.plan(20, tone=r1.tone)
     assert j1["after"]["recessions_mm"]["20"] == pytest.approx(p.recession_mm, abs=1e-6)
-    np.testing.assert_array_equal(np.asarray(planning.resolve_patient(None).patient.f_max), f_max)
+    np.testing.assert_array_equal(np.asarray(arguments.resolve_patient(None).patient.f_max), f_max)
     assert {"table", "sources", "method", "date", "pineye_version"} <= set(j1)
     assert (tmp_path / "report_0" / "calibration_scan.csv").is_file()
     # never overwritten without force
@@ -200,8 +200,8 @@ def test_the_shipped_calibration_is_the_current_codes_optimum():
     record = json.loads(resources.files("pineye.data").joinpath("calibration.json")
                         .read_text(encoding="utf-8"))
     tone = record["tone"]
-    assert planning.default_tone() == tone
-    pm = planning.resolve_patient(None)
+    assert calibrations.default_tone() == tone
+    pm = arguments.resolve_patient(None)
     ivs = calibration.calibration_intervals(clinical.load_clinical_table(None))
     here = calibration.evaluate_tone(tone, ivs, pm)
     recorded = record["after"]["recessions_mm"]
@@ -257,7 +257,7 @@ def test_myopia_study_on_a_small_grid(tmp_path):
     assert abs(m9.residual_uncapped_rounded_pd) < 4.0
     # the large-angle residuals are those of the eye the plan explains (its default,
     # comitant pathology), not of a force-ratio refit of the same deviation
-    pm9 = planning.resolve_patient(myopia.resolve_eyes(["m9"])[0].path)
+    pm9 = arguments.resolve_patient(myopia.resolve_eyes(["m9"])[0].path)
     p35 = planning.plan(35, "exo", patient=pm9, tone=TONE)
     assert m9.residual_at_cap_pd == pytest.approx(p35.residual_at_cap.horizontal_pd, abs=1e-9)
     sim = planning.simulate(m9.uncapped_rounded_mm, 35, "exo", patient=pm9, tone=TONE,
@@ -301,7 +301,7 @@ def test_sensitivity_tiny_design_writes_files_and_a_six_bar_tornado(tmp_path):
 
 
 def test_perturbations_move_what_they_say_and_stay_physical():
-    pm = planning.resolve_patient(None)
+    pm = arguments.resolve_patient(None)
     params = {p.name: p for p in sensitivity.load_parameters()}
     p0 = pm.patient
     big = sensitivity.perturbed(p0, params["eye_size"], +1)
@@ -379,12 +379,12 @@ def test_calibration_goes_where_the_user_says_and_plans_record_their_tone(tmp_pa
     directory; a plan reads a calibration only when given it, and records the tone's source."""
     import importlib.resources as ir
 
-    from pineye.surgery import planning as pl
+    from pineye.surgery import calibrations, planning as pl
     from pineye.studies.calibration import write_calibration_file
 
     shipped = ir.files("pineye.data").joinpath("calibration.json").read_text()
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
-    assert pl.user_calibration_file() == tmp_path / "config" / "pineye" / "calibration.json"
+    assert calibrations.user_calibration_file() == tmp_path / "config" / "pineye" / "calibration.json"
     record = json.loads(shipped)
     record["tone"], record["date"] = 0.09, "test"
     own = tmp_path / "own.json"

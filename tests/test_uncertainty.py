@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from pineye.errors import InputError
+from pineye.solvers.activation import DEFAULT_ALPHA
 from pineye.studies import sensitivity
 from pineye.studies.pipeline import planned_recession, with_patient
 from pineye.clinical import uncertainty as uncertainty_text
-from pineye.surgery import batch, planning, uncertainty
+from pineye.surgery import arguments, batch, planning, stepwise, uncertainty
 
 DRAWS, WINDOW = 3, 1.0
 
@@ -59,7 +60,7 @@ def test_force_kinds_nominal_row_is_the_plain_simulate(pathology):
 
 
 def _setting(pathology="comitant", kind="exo", procedure="unilateral"):
-    return uncertainty._setting(25.0, kind, None, pathology, procedure, planning.DEFAULT_ALPHA,
+    return uncertainty._setting(25.0, kind, None, pathology, procedure, DEFAULT_ALPHA,
                                 None, None, None, "active", None)
 
 
@@ -78,10 +79,10 @@ def test_comitant_refit_reproduces_the_deviation_in_every_draw():
         eq = equilibrium(drawn.unoperated_activations[i], eye)
         assert float(eye.side) * float(uncertainty.fick_from_rotation(eq.rotation)[0]) == \
             pytest.approx(st.target_rad, abs=1e-9)
-    # the batched fit is the plan's fit (planning.explain_deviation) on that drawn eye
+    # the batched fit is the plan's fit (stepwise.explain_deviation) on that drawn eye
     pm = with_patient(st.pm, batch.patient_at(drawn.patients, 3))
-    act = planning.healthy_activations(pm).activations
-    path = planning.explain_deviation(pm, act, "LR", "exo", 25.0, "comitant",
+    act = stepwise.healthy_activations(pm).activations
+    path = stepwise.explain_deviation(pm, act, "LR", "exo", 25.0, "comitant",
                                       alpha=st.alpha, tone=st.tone, solver="proxsuite")
     assert offsets[3] == pytest.approx(path.offset_rad, abs=1e-8)
     assert np.asarray(drawn.activations[3]) == pytest.approx(path.activations, abs=1e-7)
@@ -130,7 +131,7 @@ def test_same_seed_same_answer(result):
 def test_implicit_gradient_matches_finite_differences(kind, pathology):
     """dr*/dtheta (one reverse pass) against central differences of the whole pipeline
     (perturbed eye -> activations -> pathology -> r*) at +-1e-3 SD."""
-    pm = planning.resolve_patient(None)
+    pm = arguments.resolve_patient(None)
     grad = uncertainty.recession_gradient(pm, kind, 25.0, pathology=pathology)
     eps = 1e-3
     for p in sensitivity.load_parameters():
@@ -140,7 +141,7 @@ def test_implicit_gradient_matches_finite_differences(kind, pathology):
         r = []
         for sign in (-1, 1):
             eye = with_patient(pm, sensitivity.perturbed(pm.patient, small, sign, kind))
-            act = planning.healthy_activations(eye).activations
+            act = stepwise.healthy_activations(eye).activations
             r.append(planned_recession(eye, act, kind, 25.0, pathology=pathology).recession_mm)
         fd = (r[1] - r[0]) / (2 * eps)
         assert grad[p.name] == pytest.approx(fd, rel=1e-3, abs=1e-4), p.name

@@ -83,7 +83,7 @@ def test_recession_within_the_arc_of_contact_leaves_the_moment_arm_unchanged():
 
 def test_arc_of_contact_of_the_shipped_recti():
     from pineye.clinical.describe import arcs_of_contact_mm
-    from pineye.surgery.planning import resolve_patient
+    from pineye.surgery.arguments import resolve_patient
 
     arcs = arcs_of_contact_mm(resolve_patient(None).patient)
     assert set(arcs) == {"LR", "MR", "SR", "IR"}

@@ -301,9 +301,9 @@ def measure_batch(n: int, seed: int = 0) -> dict:
     shape), the second (a new cohort of the same size) is the warm figure."""
     import tracemalloc
 
-    from pineye.surgery import batch, planning
+    from pineye.surgery import arguments, batch, calibrations
 
-    base = planning.resolve_patient(None).patient
+    base = arguments.resolve_patient(None).patient
     t0 = time.perf_counter()
     cohort = batch.virtual_patients(base, n, seed=seed)
     first = batch.plan_cohort(cohort)
@@ -311,9 +311,9 @@ def measure_batch(n: int, seed: int = 0) -> dict:
     cohort = batch.virtual_patients(base, n, seed=seed + 1)
     warm = batch.plan_cohort(cohort)
     # The alternative activation step: every QP through proxsuite, one by one.
-    batch.batch_activations(cohort.patients, tone=planning.default_tone(), qp="loop")  # warm-up
+    batch.batch_activations(cohort.patients, tone=calibrations.default_tone(), qp="loop")  # warm-up
     t0 = time.perf_counter()
-    _, loop_ok, _, _ = batch.batch_activations(cohort.patients, tone=planning.default_tone(),
+    _, loop_ok, _, _ = batch.batch_activations(cohort.patients, tone=calibrations.default_tone(),
                                                qp="loop")
     loop_s = time.perf_counter() - t0
     tracemalloc.start()
@@ -351,10 +351,10 @@ def measure_baseline(n: int, lo: float = 15.0, hi: float = 35.0, cost_batch: int
     import jax.numpy as jnp
     import numpy as np
 
-    from pineye.surgery import baseline, planning
+    from pineye.surgery import arguments, baseline, planning
 
     baseline.baseline_plan(25.0, "exo")  # compile the baseline's jitted primal functions
-    pm = planning.resolve_patient(None)
+    pm = arguments.resolve_patient(None)
     mask = jnp.eye(6)[0]
     rows = []
     for d in (np.linspace(lo, hi, n) if n > 1 else np.array([25.0])):
@@ -408,12 +408,12 @@ def _torque_costs(n: int = 1000, repeats: int = 20) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from pineye.surgery import batch, planning
+    from pineye.surgery import arguments, batch, stepwise
     from pineye.solvers.equilibrium import torque_and_jacobian
     from pineye.model.plant import net_torque
 
-    pm = planning.resolve_patient(None)
-    acts = jnp.tile(jnp.asarray(planning.healthy_activations(pm).activations), (n, 1))
+    pm = arguments.resolve_patient(None)
+    acts = jnp.tile(jnp.asarray(stepwise.healthy_activations(pm).activations), (n, 1))
     patients = batch.virtual_patients(pm.patient, n, seed=0).patients
     out = {}
     for name, f in (("net_torque", net_torque), ("torque_and_jacobian", torque_and_jacobian)):
@@ -503,12 +503,12 @@ def peak_rss_mb() -> float:
 
 
 def run(options) -> dict:
-    from pineye.surgery import planning
+    from pineye.surgery import arguments, calibrations
     from pineye.solvers.activation import DEFAULT_ALPHA
 
     results = {"machine": machine_info(), "targets": TARGETS,
-               "model": {"tone": planning.default_tone(), "alpha": DEFAULT_ALPHA,
-                         "patient": str(planning.resolve_patient(None).name)},
+               "model": {"tone": calibrations.default_tone(), "alpha": DEFAULT_ALPHA,
+                         "patient": str(arguments.resolve_patient(None).name)},
                "reference_pipeline_s": REFERENCE_PIPELINE_S,
                "started": time.strftime("%Y-%m-%d %H:%M:%S")}
     t_run = time.perf_counter()

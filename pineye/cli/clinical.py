@@ -259,7 +259,7 @@ def add_plan_procedure_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def unilateral_outputs(p, *, lateral_deg: float, patient=None) -> tuple:
-    """(incomitance report, JSON dict, text) of a one-muscle planning.Plan, as ``pineye
+    """(incomitance report, JSON dict, text) of a one-muscle results.Plan, as ``pineye
     plan`` prints it: the plan, its lateral incomitance at ``lateral_deg`` (deg) before and
     after the recession on the 0.5 mm grid, and, when the recession exceeds its cap, the
     two-muscle alternatives (bilateral recession, recess-resect) for the same deviation and

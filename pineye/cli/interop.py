@@ -20,7 +20,7 @@ def cmd_export(args) -> str:
     check_output_file(args.osim, args.force, "--osim")  # the output rule, before any work
     pm = load_patient(src, pulleys=args.pulleys, paths=args.paths, force_law=args.force_law)
     if args.activations == "healthy":
-        from ..surgery.planning import healthy_activations
+        from ..surgery.stepwise import healthy_activations
 
         a = np.asarray(healthy_activations(pm).activations)
     else:

@@ -263,7 +263,7 @@ def _table_flag(p):
 
 
 def _eyes_flag(p):
-    from ..surgery.planning import KINDS
+    from ..surgery.arguments import KINDS
 
     p.add_argument("--eyes", nargs="+", metavar="EYE",
                    help="eye models: emmetropic, m3, m6, m9 (the shipped -3/-6/-9 D eyes) or "

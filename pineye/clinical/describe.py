@@ -150,7 +150,7 @@ def describe_patient(pm: PatientModel | PatientSpec | str | None = None,
             "actions": actions_of(arm_mm, float(p.side)),
             "insertion_projection_mm": float(pm.insertion_projection_m[i]) * 1e3,
         }
-    from ..surgery.planning import healthy_activations  # the planning tone and alpha
+    from ..surgery.stepwise import healthy_activations# the planning tone and alpha
 
     act = healthy_activations(pm if pulleys == "active" else
                               dataclasses.replace(pm, patient=p, pulleys="fixed"))

@@ -26,7 +26,7 @@ from ..records import Record
 from ..solvers.versions import GazePosition, check_gaze_angle, version_angles
 from ..surgery.cases import Case, eyes_in_version, patient_label, unilateral_case
 from ..options import ModelOptions, split_options
-from ..surgery.planning import model_keywords
+from ..surgery.calibrations import model_keywords
 from ..surgery.procedures import plan_procedure
 from ..errors import InputError
 

@@ -21,7 +21,9 @@ from ..surgery.cases import Case, case_from_plan, eyes_in_version, patient_label
 from ..surgery.incomitance import Incomitance, IncomitanceReport, incomitance_for, lateral_incomitance
 from ..surgery.operations import Operation
 from ..options import ModelOptions, split_options
-from ..surgery.planning import Plan, model_keywords, plan
+from ..surgery.calibrations import model_keywords
+from ..surgery.planning import plan
+from ..surgery.results import Plan
 from ..surgery.procedures import ProcedurePlan, plan_procedure
 
 
@@ -314,7 +316,7 @@ def nine_gaze(deviation_pd: float, kind: str = "exo", *, procedure: str = "unila
 
 
 def _plan_arguments(params: dict, patient) -> dict:
-    """The dict of :func:`pineye.planning.plan` arguments given to incomitance_report,
+    """The dict of :func:`pineye.surgery.planning.plan` arguments given to incomitance_report,
     checked against plan()'s signature (an unknown, missing or repeated one is named as the
     dict's, not as plan()'s)."""
     import inspect
@@ -349,9 +351,9 @@ def incomitance_report(plan_or_params, *, lateral_deg: float = DEFAULT_LATERAL_D
                        patient=None) -> IncomitanceReport:
     """Lateral incomitance of a plan, before and after its surgery.
 
-    ``plan_or_params``: a :class:`pineye.planning.Plan` (its fitted force ratio and its
+    ``plan_or_params``: a :class:`pineye.surgery.results.Plan` (its fitted force ratio and its
     recession on the 0.5 mm grid are used: no refit), a
-    :class:`pineye.procedures.ProcedurePlan`, or a dict of :func:`pineye.planning.plan`
+    :class:`pineye.procedures.ProcedurePlan`, or a dict of :func:`pineye.surgery.planning.plan`
     arguments (``deviation_pd``, ``kind``, ...), which is planned first.
     """
     nine_gaze_positions(lateral_deg, None)  # the report's own argument, first

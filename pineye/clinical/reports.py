@@ -7,7 +7,7 @@ result's (PD, deg, mm as the result states them); nothing here computes."""
 from __future__ import annotations
 
 from ..surgery.fit import MeasurementFit
-from ..surgery.planning import Deviation
+from ..surgery.results import Deviation
 from ..surgery.procedures import ProcedurePlan
 
 

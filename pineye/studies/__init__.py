@@ -21,7 +21,7 @@ from pathlib import Path
 
 from ..model.patient import SHIPPED_PATIENTS_DIR
 from ..errors import InputError
-from ..surgery.planning import MAX_DEVIATION_PD
+from ..surgery.arguments import MAX_DEVIATION_PD
 
 
 @dataclass(frozen=True)

@@ -163,7 +163,7 @@ def target_rotations(horizontal_deg, vertical_deg, side: float = 1.0,
 
 
 def _tones(tone) -> tuple[float, ...]:
-    from ..surgery.planning import default_tone
+    from ..surgery.calibrations import default_tone
 
     from ..checks import number
 
@@ -250,7 +250,7 @@ def run_activation_study(out_dir=None, *, force: bool = False,
                          rotations: str = "listing", progress: bool = True) -> dict:
     """Sweep the activation QP over the field of gaze (module docstring for the maths).
 
-    tone: None for both the planning tone (:func:`pineye.planning.default_tone`) and 0 (the
+    tone: None for both the planning tone (:func:`pineye.surgery.calibrations.default_tone`) and 0 (the
     pure least-activation QP), a number, or a sequence of numbers. patient: None (the
     bundled emmetropic eye), a patient file or a PatientModel. out_dir: when given, writes the
     CSVs, PNGs and JSON summary named by :func:`output_names` (FileExistsError for an existing
@@ -265,7 +265,7 @@ def run_activation_study(out_dir=None, *, force: bool = False,
     """
     from tqdm.auto import tqdm
 
-    from ..surgery.planning import resolve_patient
+    from ..surgery.arguments import resolve_patient
 
     t_start = time.perf_counter()
     axis = gaze_axis_deg(step_deg, limit_deg)

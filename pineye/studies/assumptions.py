@@ -121,7 +121,7 @@ class AssumptionsResult:
 
 
 def _check_pds(pds):
-    from ..surgery.planning import MAX_DEVIATION_PD
+    from ..surgery.arguments import MAX_DEVIATION_PD
 
     from ..checks import number
 
@@ -150,7 +150,7 @@ def run_assumptions_study(out_dir=None, *, pds=DEFAULT_PDS, refractions=DEFAULT_
     ``choices``: labels of :data:`CHOICES` (default: all); ``wrapping``: the muscle paths,
     ``"straight"`` or ``"wrapped"``."""
     from ..model import variants
-    from ..surgery import planning
+    from ..surgery import arguments, calibrations, planning
 
     if not isinstance(wrapping, str) or wrapping not in WRAPPINGS:
         raise InputError(f"wrapping must be one of {', '.join(map(repr, WRAPPINGS))}, "
@@ -165,7 +165,7 @@ def run_assumptions_study(out_dir=None, *, pds=DEFAULT_PDS, refractions=DEFAULT_
     if not refractions or any(r >= 0 for r in refractions):
         raise InputError("refractions must be myopic (negative dioptres)")
     for kind in kinds:
-        if kind not in planning.KINDS:
+        if kind not in arguments.KINDS:
             raise InputError(f"kind must be 'exo' or 'eso', got {kind!r}")
     by_label = {c.label: c for c in CHOICES}
     if choices is None:
@@ -178,7 +178,7 @@ def run_assumptions_study(out_dir=None, *, pds=DEFAULT_PDS, refractions=DEFAULT_
         chosen = tuple(by_label[c] for c in choices)
     if out_dir is not None:
         prepare_outputs(out_dir, FILES, force)
-    tone = planning.default_tone() if tone is None else float(tone)
+    tone = calibrations.default_tone() if tone is None else float(tone)
     t0 = time.perf_counter()
 
     def r_star(pm, pd, kind):
@@ -226,7 +226,7 @@ def run_assumptions_study(out_dir=None, *, pds=DEFAULT_PDS, refractions=DEFAULT_
                         choice=choice.label, growth=opts["growth"], muscles=opts["muscles"],
                         pulley_position=opts["pulley_position"], insertions=opts["insertions"],
                         rotation_centre=opts["rotation_centre"], wrapping=wrapping, kind=kind,
-                        muscle=planning.KINDS[kind], refraction_d=refraction, pd=pd,
+                        muscle=arguments.KINDS[kind], refraction_d=refraction, pd=pd,
                         recession_mm=r, emmetropic_mm=ref,
                         difference_mm=None if r is None or ref is None else r - ref,
                         status=status))

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from ..version import __version__
-from ..surgery import planning
+from ..surgery import arguments, calibrations, stepwise
 from ..solvers.activation import DEFAULT_TONE
 from . import check_finite, prepare_outputs, write_csv
 from .clinical import ClinicalTable, interval_error, intervals, load_clinical_table
@@ -110,7 +110,7 @@ def evaluate_tone(tone: float, ivs, pm) -> ToneEvaluation:
     """r*(D_k) at ``tone`` for each interval and both objectives (see module docstring)."""
     tone = float(tone)
     try:
-        act = planning.healthy_activations(pm, tone=tone)
+        act = stepwise.healthy_activations(pm, tone=tone)
     except (PineyeError, ValueError) as exc:
         return ToneEvaluation(tone, (None,) * len(ivs), FAIL_PENALTY, FAIL_PENALTY,
                               f"failed: {exc}")
@@ -156,7 +156,7 @@ def calibrate(table: ClinicalTable | None = None, *, patient=None,
     grid_step = number(grid_step, "grid step", (hi - lo) / (MAX_GRID_POINTS - 1), hi - lo)
     table = load_clinical_table() if table is None else table
     ivs = calibration_intervals(table, pd_range)
-    pm = planning.resolve_patient(patient, objective=activation_objective)
+    pm = arguments.resolve_patient(patient, objective=activation_objective)
 
     n = int(round((hi - lo) / grid_step)) + 1
     grid = np.linspace(lo, hi, n)
@@ -235,7 +235,7 @@ def calibration_record(result: CalibrationResult, date: str | None = None) -> di
         "fitted_parameters": [result.parameter],
         "description": ("planning tone: uniform tonic activation the healthy activations are "
                         "the least-squares change from (pineye.activation); read by "
-                        "pineye.planning.default_tone()"),
+                        "pineye.surgery.calibrations.default_tone()"),
         "bounds": list(result.bounds),
         "objective": result.objective,
         "objective_before": result.objective_value("before"),
@@ -257,14 +257,14 @@ def calibration_record(result: CalibrationResult, date: str | None = None) -> di
 
 def write_calibration_file(result: CalibrationResult, path=None, *, force: bool = False,
                            allow_worse: bool = False) -> Path:
-    """Write a calibration file (default: :func:`pineye.surgery.planning.user_calibration_file`,
+    """Write a calibration file (default: :func:`pineye.surgery.calibrations.user_calibration_file`,
     in the user's configuration directory; never the installed package, whose shipped
     calibration every plan reads unless given another). Refuses to overwrite without ``force`` and,
     unless ``allow_worse``, to write a tone that does not lower the mean interval error of
     the uncalibrated model (RuntimeError)."""
     from ..outputs import check_outputs, write_text
 
-    path = planning.user_calibration_file() if path is None else Path(path)
+    path = calibrations.user_calibration_file() if path is None else Path(path)
     check_outputs(path.parent, [path.name], force)
     check_improves(result, allow_worse)
     record = calibration_record(result)
@@ -363,7 +363,7 @@ def run_calibration(out_dir=None, *, table=None, patient=None, objective: str = 
     from ..checks import user_path
     from ..outputs import check_outputs
 
-    target = (planning.user_calibration_file() if calibration_file is None
+    target = (calibrations.user_calibration_file() if calibration_file is None
               else user_path(calibration_file, "calibration file"))
     if write:
         check_outputs(target.parent, [target.name], force)

@@ -2,8 +2,8 @@ r"""Myopia study: recession against deviation for the emmetropic and the
 myopic eyes, their differences, efficacy, and the large-angle case.
 
 For every eye model (default: the shipped emmetropic, -3, -6 and -9 D patients, loaded with
-:func:`pineye.planning.resolve_patient`) and deviation D on a PD grid (default 10-40 PD in
-5 PD steps), :func:`pineye.planning.plan` gives r*(D) (mm of sclera, unrounded; above the
+:func:`pineye.surgery.arguments.resolve_patient`) and deviation D on a PD grid (default 10-40 PD in
+5 PD steps), :func:`pineye.surgery.planning.plan` gives r*(D) (mm of sclera, unrounded; above the
 safety cap too, where ``exceeds_cap`` says so; the curves use r*). Reported per eye and D:
 
 * r*, the 0.5 mm plan (capped), whether r* exceeds the cap;
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..surgery import planning
+from ..surgery import arguments, calibrations, planning
 from ..surgery.operations import default_caps_mm, on_grid, recession_cap_mm
 from ..surgery.recession import RECESSION_SEARCH_RANGE_M
 from ..units import MM
@@ -101,7 +101,7 @@ def pd_grid(start: float = 10.0, stop: float = 40.0, step: float = 5.0) -> tuple
     deviation in (0, MAX_DEVIATION_PD] and at most ``MAX_STUDY_PDS`` of them."""
     from ..checks import number
 
-    top = planning.MAX_DEVIATION_PD
+    top = arguments.MAX_DEVIATION_PD
     start = number(start, "the PD grid's start", 0.0, top, lo_open=True, unit="PD")
     stop = number(stop, "the PD grid's stop", 0.0, top, lo_open=True, unit="PD")
     step = number(step, "the PD step", 0.0, top, lo_open=True, unit="PD")
@@ -147,17 +147,17 @@ def run_myopia_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str = "e
     pds = _check_pds(pds)
     large_angle_pd = _check_pds([large_angle_pd])[0]
     eyes = resolve_eyes(eyes)
-    choice(kind, "kind", tuple(planning.KINDS))
+    choice(kind, "kind", tuple(arguments.KINDS))
     if out_dir is not None:
         prepare_outputs(out_dir, FILES, force)
-    muscle = planning.KINDS[kind]
-    tone = planning.default_tone() if tone is None else number(tone, "tone (activation)", 0, 1)
+    muscle = arguments.KINDS[kind]
+    tone = calibrations.default_tone() if tone is None else number(tone, "tone (activation)", 0, 1)
     cap = recession_cap_mm(muscle, cap_mm)
     reference = eyes[0]
 
     plans = {}
     for eye in eyes:
-        pm = planning.resolve_patient(eye.path)
+        pm = arguments.resolve_patient(eye.path)
         for pd in sorted(set(pds) | {large_angle_pd}):
             try:
                 plans[eye.label, pd] = planning.plan(pd, kind, patient=pm, tone=tone, cap_mm=cap)
@@ -166,7 +166,7 @@ def run_myopia_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str = "e
 
     rows = []
     for eye in eyes:
-        pm = planning.resolve_patient(eye.path)
+        pm = arguments.resolve_patient(eye.path)
         axial = 2e3 * float(pm.patient.semi_axes[0])
         recs = [plans[eye.label, pd].recession_mm if not isinstance(plans[eye.label, pd], str)
                 else None for pd in pds]
@@ -189,7 +189,7 @@ def run_myopia_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str = "e
     large = []
     ref_plan = plans[reference.label, large_angle_pd]
     for eye in eyes:
-        pm = planning.resolve_patient(eye.path)
+        pm = arguments.resolve_patient(eye.path)
         p = plans[eye.label, large_angle_pd]
         if isinstance(p, str):
             large.append(LargeAngleRow(eye.label, eye.refraction_d, large_angle_pd, None, None,

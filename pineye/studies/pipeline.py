@@ -12,7 +12,7 @@ import dataclasses
 from typing import NamedTuple
 
 from ..solvers.activation import DEFAULT_ALPHA
-from ..surgery import planning
+from ..surgery import arguments, calibrations, stepwise
 from ..surgery.pathology import DEFAULT_PATHOLOGY
 from ..errors import PineyeError
 
@@ -35,11 +35,11 @@ def planned_recession(pm, activations, kind: str, deviation_pd: float, *,
     docstring); ``pathology`` as in :func:`pineye.planning.plan` (the comitant command is
     the QP at ``tone``, default the shipped one: give the tone the activations were solved
     at). Raises PineyeError when no pathology or no recession exists."""
-    muscle = planning.check_pathology_input(deviation_pd, kind, None)
-    tone = planning.default_tone() if tone is None else float(tone)
-    path = planning.explain_deviation(pm, activations, muscle, kind, float(deviation_pd),
+    muscle = arguments.check_pathology_input(deviation_pd, kind, None)
+    tone = calibrations.default_tone() if tone is None else float(tone)
+    path = stepwise.explain_deviation(pm, activations, muscle, kind, float(deviation_pd),
                                       pathology, alpha=alpha, tone=tone, solver=solver)
-    _, r_mm = planning.fit_planned_recession(pm, path.activations, planning.MUSCLE_MASKS[muscle],
+    _, r_mm = stepwise.fit_planned_recession(pm, path.activations, stepwise.MUSCLE_MASKS[muscle],
                                              path.force_ratio, muscle, float(deviation_pd),
                                              path.pathology_mask)
     return PipelineResult(r_mm, float(path.force_ratio))

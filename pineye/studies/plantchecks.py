@@ -146,7 +146,8 @@ def add_arguments(p) -> None:
 
 def main(args) -> str:
     from ..solvers.activation import check_tone
-    from ..surgery.planning import default_tone, resolve_patient
+    from ..surgery.arguments import resolve_patient
+    from ..surgery.calibrations import default_tone
 
     pm = resolve_patient(None, force_law=args.force_law, objective=args.objective,
                          paths=args.paths)

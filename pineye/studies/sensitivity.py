@@ -55,7 +55,7 @@ from ..model import globe
 from ..model.physical import physical_problems
 from ..model.perturbations import (PARAMETER_NAMES, SensitivityParameter, load_parameters,
                                    perturbed as perturbed_by)
-from ..surgery import planning
+from ..surgery import arguments, calibrations, stepwise
 from ..surgery.operations import default_caps_mm
 from ..datafiles import commented_csv_rows
 from ..model.muscle import normalised_fibre_length
@@ -190,9 +190,9 @@ def _check_tornado(tornado_eye, tornado_pd, eyes, pds, kind):
         else:
             raise InputError(f"tornado eye {tornado_eye!r} is not one of the study's eyes "
                              f"({', '.join(labels)})")
-    pd = number(tornado_pd, "tornado deviation (PD)", 0.0, planning.MAX_DEVIATION_PD,
+    pd = number(tornado_pd, "tornado deviation (PD)", 0.0, arguments.MAX_DEVIATION_PD,
                 lo_open=True, unit="PD")
-    planning.check_pathology_input(pd, kind, None)
+    arguments.check_pathology_input(pd, kind, None)
     if tornado_pd != TORNADO_PD and not min(pds) <= pd <= max(pds):
         raise InputError(f"tornado deviation {pd:g} PD is outside the study's deviations "
                          f"{min(pds):g}-{max(pds):g} PD")
@@ -213,10 +213,10 @@ def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str
     from . import check_deviations
     from ..checks import choice, number
 
-    choice(kind, "kind", tuple(planning.KINDS))
+    choice(kind, "kind", tuple(arguments.KINDS))
     pds = check_deviations(pds)
     for p in pds:
-        planning.check_pathology_input(p, kind, None)
+        arguments.check_pathology_input(p, kind, None)
     eyes = resolve_eyes(eyes)
     tornado_eye, tornado_pd = _check_tornado(tornado_eye, tornado_pd, eyes, pds, kind)
     parameters = load_parameters() if parameters is None else tuple(parameters)
@@ -224,7 +224,7 @@ def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str
         table = table if isinstance(table, ClinicalTable) else load_clinical_table(table)
     if out_dir is not None:
         prepare_outputs(out_dir, FILES, force)
-    tone = planning.default_tone() if tone is None else number(tone, "tone (activation)", 0, 1)
+    tone = calibrations.default_tone() if tone is None else number(tone, "tone (activation)", 0, 1)
 
     from tqdm.auto import tqdm
 
@@ -234,7 +234,7 @@ def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str
     runs = []
     try:
         for eye in eyes:
-            pm = planning.resolve_patient(eye.path)
+            pm = arguments.resolve_patient(eye.path)
             nominal = {}
             for p, sign in _designs(parameters):
                 name = "nominal" if p is None else p.name
@@ -248,7 +248,7 @@ def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str
                     status = f"invalid_geometry: {exc}"
                 if status == "ok":
                     try:
-                        act = planning.healthy_activations(pm_run, tone=tone).activations
+                        act = stepwise.healthy_activations(pm_run, tone=tone).activations
                     except (PineyeError, ValueError) as exc:
                         status = f"activation_failed: {exc}"
                 for pd in pds:
@@ -326,7 +326,7 @@ def _with_gradients(tornado, eyes, eye_label, pd, kind, tone):
 
     eye = next(e for e in eyes if e.label == eye_label)
     try:
-        g = recession_gradient(planning.resolve_patient(eye.path), kind, pd, tone=tone,
+        g = recession_gradient(arguments.resolve_patient(eye.path), kind, pd, tone=tone,
                                pathology=DEFAULT_PATHOLOGY)
     except PineyeError:
         return tornado
@@ -340,7 +340,7 @@ def write_sensitivity(result: SensitivityResults, out_dir, *, force: bool = Fals
                       table=None) -> dict:
     final = prepare_outputs(out_dir, FILES, force)
     with writing(out_dir, FILES, force) as paths:
-        muscle = planning.KINDS[result.kind]
+        muscle = arguments.KINDS[result.kind]
         head = [f"pineye sensitivity study: {muscle} recession for "
                 f"{'exotropia' if result.kind == 'exo' else 'esotropia'}, tone {result.tone:.6g}; "
                 f"{result.n_runs} pipeline runs, {result.n_failed} failed",
@@ -372,7 +372,7 @@ def plot_tornado(result: SensitivityResults, path):
     figures.tornado(ax, [b.label for b in bars], [b.low_delta_mm for b in bars],
                     [b.high_delta_mm for b in bars],
                     xlabel="change of planned recession r* from nominal (mm)",
-                    title=f"{planning.KINDS[result.kind]} recession, eye {result.tornado_eye}, "
+                    title=f"{arguments.KINDS[result.kind]} recession, eye {result.tornado_eye}, "
                           f"{result.tornado_pd:g} PD: each parameter to -/+1 SD")
     figures.save_figure(fig, path)
     return path
@@ -387,7 +387,7 @@ def plot_bands(result: SensitivityResults, path, table=None):
     if not wanted:
         wanted = list(dict.fromkeys((result.eyes[0], result.eyes[-1])))
     fig, ax = figures.new_figure(size=(6.4, 4.4))
-    muscle = planning.KINDS[result.kind]
+    muscle = arguments.KINDS[result.kind]
     figures.clinical_band(ax, intervals(table, "unilateral recession", muscle,
                                         result.kind), label="clinical intervals")
     for k, eye in enumerate(wanted):

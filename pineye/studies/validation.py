@@ -1,7 +1,7 @@
 r"""Validation of planned recessions against clinical intervals.
 
 For each validation interval :math:`[r_{min}, r_{max}]` at deviation D (PD) of the clinical
-table the planner (:func:`pineye.planning.plan`, emmetropic eye unless told otherwise) gives
+table the planner (:func:`pineye.surgery.planning.plan`, emmetropic eye unless told otherwise) gives
 r*(D), and the error is the distance to the interval,
 :math:`e = \max(r_{min} - r^*, 0, r^* - r_{max})` mm (:func:`.clinical.interval_error`).
 The headline is the mean error over 15-25 PD for exotropia, LR (the primary validation case).
@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..surgery import planning
+from ..surgery import arguments, calibrations, planning
 from ..surgery.operations import default_caps_mm
 from . import prepare_outputs, write_csv
 from .clinical import ClinicalTable, interval_error, intervals, load_clinical_table
@@ -55,8 +55,8 @@ class Prediction:
 
 def predict(pd: float, kind: str = "exo", *, patient=None, tone=None,
             pulleys: str = "active") -> Prediction:
-    """r*(pd) from :func:`pineye.planning.plan`; a failure is recorded, not raised."""
-    muscle = planning.KINDS[kind]
+    """r*(pd) from :func:`pineye.surgery.planning.plan`; a failure is recorded, not raised."""
+    muscle = arguments.KINDS[kind]
     try:
         p = planning.plan(pd, kind, patient=patient, tone=tone, pulleys=pulleys)
     except PineyeError as exc:
@@ -143,7 +143,7 @@ def validate(table: ClinicalTable | None = None, *, patient=None, tone=None,
              kinds=("exo", "eso"), objective: str | None = None) -> ValidationResult:
     """Score the planner against the validation intervals of ``table`` (bundled by default).
 
-    ``tone`` None uses :func:`pineye.planning.default_tone` (the calibration when present).
+    ``tone`` None uses :func:`pineye.surgery.calibrations.default_tone` (the calibration when present).
     ``curve_pds``: {kind: PDs} of the fine prediction curves (default ``CURVE_PDS``; pass {}
     for none); ``objective``: the activation objective (default: the patient model's).
     Raises ValueError when the table has no unilateral LR exotropia intervals.
@@ -151,12 +151,12 @@ def validate(table: ClinicalTable | None = None, *, patient=None, tone=None,
     from ..checks import number
 
     table = load_clinical_table() if table is None else table
-    tone = (planning.default_tone() if tone is None
+    tone = (calibrations.default_tone() if tone is None
             else number(tone, "tone (activation)", 0.0, 1.0))
-    pm = planning.resolve_patient(patient, objective=objective)
+    pm = arguments.resolve_patient(patient, objective=objective)
     rows = []
     for kind in kinds:
-        muscle = planning.KINDS[kind]
+        muscle = arguments.KINDS[kind]
         uni = intervals(table, UNILATERAL, muscle, kind)
         if kind == "exo" and not uni:
             raise InputError(f"{table.path} has no validation intervals for unilateral LR "
@@ -176,7 +176,7 @@ def validate(table: ClinicalTable | None = None, *, patient=None, tone=None,
     for kind in kinds:
         scored = [r for r in rows if r.scored and r.kind == kind]
         summary[kind] = {
-            "muscle": planning.KINDS[kind],
+            "muscle": arguments.KINDS[kind],
             "n_scored": len(scored),
             "n_in_range": sum(pd_range[0] <= r.pd_clinical <= pd_range[1] for r in scored),
             "n_failed": sum(r.error_mm is None for r in scored),
@@ -235,7 +235,7 @@ def plot_validation(result: ValidationResult, path, table: ClinicalTable | None 
     axes = np.atleast_1d(axes)
     caps = default_caps_mm()
     for ax, kind in zip(axes, kinds):
-        muscle = planning.KINDS[kind]
+        muscle = arguments.KINDS[kind]
         uni = [r for r in result.rows if r.kind == kind and r.scored]
         ivs = intervals(table, UNILATERAL, muscle, kind)
         if len(ivs) > 1 and all(iv.max_mm > iv.min_mm for iv in ivs):

@@ -4,7 +4,7 @@ It answers "what do JAX's derivatives buy?" on the same model, patient and toler
 :func:`pineye.surgery.planning.plan`:
 
 1. **activations**: the same bounded QP, solved by the same call
-   (:func:`pineye.surgery.planning.healthy_activations`, proxsuite).
+   (:func:`pineye.surgery.stepwise.healthy_activations`, proxsuite).
 2. **pathology**: the force ratio k of the operated muscle with
    :math:`D(k) = \theta_{target}` by :func:`scipy.optimize.brentq` (bracket grown from
    k = 1 in steps of ``BRACKET_STEP`` inside ``FORCE_RATIO_RANGE``). Each D(k) is an
@@ -50,7 +50,7 @@ from ..model.plant import net_torque
 from ..model.rotations import exp_so3, orthonormalise
 from .recession import RECESSION_SEARCH_RANGE_M, primary_torque_after
 from ..units import MM, NMM_PER_NM
-from . import planning
+from . import arguments, stepwise
 from .kernels import jit_fit_force_ratio, jit_with_force_ratio
 from ..errors import PineyeError, SolverError
 
@@ -156,15 +156,15 @@ def baseline_plan(deviation_pd: float, kind: str = "exo", *, patient=None,
                   tone: float | None = None, solver: str = "proxsuite") -> BaselineResult:
     """The three planning steps without derivatives (module docstring). Same inputs as
     :func:`pineye.surgery.planning.plan`; raises PineyeError when a step finds no answer."""
-    muscle = planning.check_pathology_input(deviation_pd, kind, None)
+    muscle = arguments.check_pathology_input(deviation_pd, kind, None)
     deviation_pd = float(deviation_pd)
-    pm = planning.resolve_patient(patient, pulleys)
+    pm = arguments.resolve_patient(patient, pulleys)
     p = pm.patient
     mask = jnp.eye(len(MUSCLES))[MUSCLES.index(muscle)]
     times = {}
 
     t0 = time.perf_counter()
-    act = planning.healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
+    act = stepwise.healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
     a = jnp.asarray(act.activations)
     t1 = time.perf_counter()
     times["activation"] = t1 - t0

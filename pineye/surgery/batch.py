@@ -60,7 +60,7 @@ from ..model.perturbations import ANTAGONIST, OPERATED, PARAMETER_NAMES as PERTU
     default_sd, perturbed_patient
 from ..model.physical import physical_problems
 from ..units import MM, pd_from_rad
-from .planning import default_tone
+from .calibrations import default_tone
 from ..errors import PineyeError, InputError, Status
 
 CLIP_SD = 3.0  # perturbations beyond 3 SD are not a plausible patient of the cohort

@@ -19,8 +19,9 @@ from ..solvers.versions import EyeInVersion, InnervationCache
 from .kernels import jit_with_force_ratio
 from .operations import operated_patient
 from .pathology import DEFAULT_PATHOLOGY
-from .planning import (check_pathology_input, default_tone, explain_deviation,
-                       healthy_activations, resolve_patient)
+from .arguments import check_pathology_input, resolve_patient
+from .calibrations import default_tone
+from .stepwise import explain_deviation, healthy_activations
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,7 @@ def unilateral_case(deviation_pd: float, kind: str = "exo", *, muscle: str | Non
                     objective: str | None = None,
                     paths: str | None = None) -> Case:
     """The planning case: the whole deviation in the patient's eye, the fellow eye healthy."""
-    from .planning import check_solver_input
+    from .arguments import check_solver_input
 
     alpha, tone, solver = check_solver_input(alpha, tone, solver)
     muscle = check_pathology_input(deviation_pd, kind, muscle)
@@ -111,7 +112,7 @@ def unilateral_case(deviation_pd: float, kind: str = "exo", *, muscle: str | Non
 
 
 def case_from_plan(plan, patient=None) -> Case:
-    """The case a planning.Plan was computed for, without refitting (its force ratio).
+    """The case a results.Plan was computed for, without refitting (its force ratio).
     ``patient`` overrides the plan's patient (needed when the plan was made from an
     in-memory PatientModel rather than a file)."""
     pm = resolve_patient(plan.patient if patient is None else patient, plan.pulleys,

@@ -271,21 +271,21 @@ def _fit_field(measurements, kind, opts: ModelOptions, patient, muscle=None):
     """(MeasurementFit, PathologyModel, PatientModel, healthy ActivationResult, tone,
     tone source, operated muscle, timings) for the model options ``opts``."""
     from ..solvers.versions import innervation, nine_gaze_positions
-    from . import planning
+    from . import arguments, calibrations, stepwise
 
     t0 = time.perf_counter()
     measurements = _as_measurements(measurements)
     pathology = opts.pathology
     params = KIND_PARAMETERS[pathology]
-    tone, tone_source = planning.resolve_tone(opts.tone, opts.calibration)
-    alpha, tone, solver = planning.check_solver_input(opts.alpha, tone, opts.solver)
+    tone, tone_source = calibrations.resolve_tone(opts.tone, opts.calibration)
+    alpha, tone, solver = arguments.check_solver_input(opts.alpha, tone, opts.solver)
     primary = measurements.primary
-    muscle = planning.check_pathology_input(abs(primary.horizontal_pd), kind, muscle)
+    muscle = arguments.check_pathology_input(abs(primary.horizontal_pd), kind, muscle)
     if (primary.horizontal_pd > 0) != (kind == "exo"):
         raise InputError(f"the primary measurement is {primary.horizontal_pd:+g} PD "
                          f"({'exo' if primary.horizontal_pd > 0 else 'eso'}tropia) but kind "
                          f"is {kind!r}")
-    pm = planning.resolve_patient(patient, opts.pulleys, opts.force_law, opts.objective,
+    pm = arguments.resolve_patient(patient, opts.pulleys, opts.force_law, opts.objective,
                                   opts.paths)
     side = float(pm.patient.side)
     positions = {g.name: g for g in nine_gaze_positions(measurements.lateral_deg,
@@ -296,7 +296,7 @@ def _fit_field(measurements, kind, opts: ModelOptions, patient, muscle=None):
     healthy = innervation(pm.patient, np.degrees(abd), np.degrees(ele), alpha=alpha,
                           tone=tone, solver=solver)
     targets = jnp.asarray(healthy.targets)
-    act = planning.healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
+    act = stepwise.healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
     meas = np.zeros((9, 3))
     w = np.zeros((9, 3))
     given = {r.position: r for r in measurements.distance}
@@ -307,7 +307,7 @@ def _fit_field(measurements, kind, opts: ModelOptions, patient, muscle=None):
         meas[i] = (r.horizontal_pd, r.vertical_pd or 0.0, r.torsion_deg or 0.0)
         w[i] = (1.0, 0.0 if r.vertical_pd is None else 1.0, 0.0 if r.torsion_deg is None else 1.0)
     carrier_name = pathological_muscle(pathology, muscle)
-    carrier = jnp.asarray(planning.MUSCLE_MASKS[carrier_name or muscle])
+    carrier = jnp.asarray(stepwise.MUSCLE_MASKS[carrier_name or muscle])
     comitant = pathology == "comitant"
     zeros_t = jnp.zeros((MAX_PARAMETERS, 9, 6))
 
@@ -334,7 +334,7 @@ def _fit_field(measurements, kind, opts: ModelOptions, patient, muscle=None):
                       math.atan((primary.vertical_pd or 0.0) / 100.0)])
     else:
         try:
-            x = np.array([planning.explain_deviation(
+            x = np.array([stepwise.explain_deviation(
                 pm, act.activations, muscle, kind, abs(primary.horizontal_pd), pathology,
                 alpha=alpha, tone=tone, solver=solver).force_ratio])
         except NoSolutionError:
@@ -437,18 +437,18 @@ def _fit_field(measurements, kind, opts: ModelOptions, patient, muscle=None):
     if near:
         notes.append("near measurements read but not fitted (no vergence in the static "
                      "model): " + ", ".join(near))
-    mask = planning.MUSCLE_MASKS[muscle]
+    mask = stepwise.MUSCLE_MASKS[muscle]
     if comitant:  # the recession fit holds the aligned eye's command (model.innervation)
-        own = planning.comitant_command(pm, 0.0, alpha=alpha, tone=tone, solver=solver,
+        own = stepwise.comitant_command(pm, 0.0, alpha=alpha, tone=tone, solver=solver,
                                         vertical_offset_rad=float(x[1]))
         aligned = aligned_command(np.asarray(a0), np.asarray(own.activations))
-        path = planning.PathologyModel(pathology, None, 1.0, aligned, float(x[0]), it, mask,
+        path = stepwise.PathologyModel(pathology, None, 1.0, aligned, float(x[0]), it, mask,
                                        float(x[1]))
     else:
-        path = planning.PathologyModel(pathology, carrier_name, float(x[0]),
+        path = stepwise.PathologyModel(pathology, carrier_name, float(x[0]),
                                        np.asarray(act.activations), 0.0, it,
-                                       planning.MUSCLE_MASKS[carrier_name])
-    _, r_mm = planning.fit_planned_recession(pm, path.activations, mask, path.force_ratio,
+                                       stepwise.MUSCLE_MASKS[carrier_name])
+    _, r_mm = stepwise.fit_planned_recession(pm, path.activations, mask, path.force_ratio,
                                              muscle, abs(primary.horizontal_pd),
                                              path.pathology_mask)
     fit = MeasurementFit(
@@ -486,11 +486,11 @@ def fit_measurements(measurements, kind: str = "exo", *, patient=None,
 class MeasuredPlan(Record):
     """A plan for the pathology fitted to a measured field (:func:`plan_measured`):
     ``fit``, the :class:`MeasurementFit`, and ``plan``, the
-    :class:`~pineye.surgery.planning.Plan` on it (its ``deviation_pd`` is the measured
+    :class:`~pineye.surgery.results.Plan` on it (its ``deviation_pd`` is the measured
     primary one). ``to_dict``: the plan's fields and ``measurement_fit``, the fit's."""
 
     fit: MeasurementFit
-    plan: object  # pineye.surgery.planning.Plan
+    plan: object  # pineye.surgery.results.Plan
 
     def record_items(self) -> dict:
         return {**self.plan.record_items(), "measurement_fit": self.fit}

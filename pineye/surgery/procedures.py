@@ -13,7 +13,7 @@ l = 0.87) both the passive and the active force of the resected muscle rise with
 **Bilateral recession** (both LR for exotropia, both MR for esotropia). Each eye carries a
 share of the deviation *angle*, :math:`\theta_i = f_i \arctan(PD/100)` with f = 1/2 by
 default (Hunter: each muscle corrects half the deviation), and is modelled as its own patient
-whose pathology (planning.fit_pathology) explains its share; the fellow eye is the same
+whose pathology (stepwise.fit_pathology) explains its share; the fellow eye is the same
 patient model (its mirror image, so with the same numbers) unless a second patient file is
 given. Each eye's recession zeroes its own primary-gaze torque (surgery.fit_recession); the
 relative deviation is the sum of the two eyes' angles.
@@ -57,8 +57,10 @@ from ..model.forcelaw import force_law_name
 from ..model.patient import MUSCLES, Patient
 from ..model.objective import objective_name
 from ..model.paths import paths_name
-from .planning import (KINDS, Deviation, plan, check_pathology_input, check_recession_mm,
-                       default_tone, model_keywords, resolve_patient)
+from .arguments import KINDS, check_pathology_input, check_recession_mm, resolve_patient
+from .calibrations import default_tone, model_keywords
+from .planning import plan
+from .results import Deviation
 from ..options import ModelOptions, split_options
 from .recession import RECESSION_SEARCH_RANGE_M, read_recession_fit
 from ..checks import choice, number, require_finite
@@ -147,11 +149,11 @@ class ProcedurePlan(Record):
     Attributes: ``procedure`` ("unilateral", "bilateral", "recess-resect") and
     ``description`` (in words); ``patient``, ``side``, ``kind``, ``deviation_pd`` (PD),
     ``pulleys``, ``alpha`` (dimensionless), ``tone`` (activation): as in
-    :class:`~pineye.surgery.planning.Plan`; ``eyes``: one :class:`EyeShare` per operated
+    :class:`~pineye.surgery.results.Plan`; ``eyes``: one :class:`EyeShare` per operated
     eye (its share of the deviation, PD, and its pathology); ``doses``: one
     :class:`MuscleDose` per operated muscle (exact and 0.5 mm grid amounts, chord and cap,
     mm); ``residual``: the primary-gaze relative
-    :class:`~pineye.surgery.planning.Deviation` at the exact doses; ``rounded_residual``:
+    :class:`~pineye.surgery.results.Deviation` at the exact doses; ``rounded_residual``:
     at the grid doses (what the post-operative tables use); ``exceeds_cap``: a dose
     beyond its cap (as :attr:`Plan.exceeds_cap`); ``residual_at_cap``: the deviation left
     at the caps (None within them); ``criterion``: how a recess-resect pair was chosen (None otherwise);
@@ -215,7 +217,7 @@ def _chord_mm(patient: Patient, muscle: str, amount_mm: float) -> float:
 
 
 def _common(kind, deviation_pd, muscle, alpha, tone, solver="proxsuite", lateral_deg=None):
-    from .planning import check_solver_input
+    from .arguments import check_solver_input
     from ..solvers.versions import check_gaze_angle
 
     alpha, tone, solver = check_solver_input(alpha, tone, solver)
@@ -269,7 +271,10 @@ def plan_unilateral(deviation_pd: float, kind: str = "exo", *, muscle=None, pati
     """The one-muscle recession of planning.plan as a ProcedurePlan (with incomitance).
     ``recession_mm`` replaces the planned 0.5 mm grid amount in the post-operative outputs
     (it may not exceed the cap)."""
-    from .planning import KINDS, Deviation, plan, check_pathology_input, check_recession_mm, default_tone, resolve_patient
+    from .arguments import KINDS, check_pathology_input, check_recession_mm, resolve_patient
+    from .calibrations import default_tone
+    from .planning import plan
+    from .results import Deviation
 
     t_start = time.perf_counter()
     _common(kind, deviation_pd, muscle, alpha, tone, solver, lateral_deg)
@@ -497,7 +502,7 @@ def plan_procedure(deviation_pd: float, kind: str = "exo", procedure: str = "uni
 
 
 def two_muscle_alternatives(plan, *, patient=None, **kwargs) -> list[ProcedurePlan]:
-    """Bilateral recession and recess-resect for the deviation of a planning.Plan (same
+    """Bilateral recession and recess-resect for the deviation of a results.Plan (same
     patient, pulleys, alpha, tone, solver; the plan's cap for the recessed muscle).
     Meant for a unilateral plan that exceeds its cap; ``patient`` overrides the plan's
     patient (needed when the plan was made from an in-memory PatientModel)."""

@@ -428,7 +428,8 @@ class _Setting:
 def _setting(deviation_pd, kind, patient, pathology, procedure, alpha, tone, calibration,
              cap_mm, pulleys, force_law, objective=None, paths=None) -> _Setting:
     from ..checks import choice
-    from .planning import check_pathology_input, check_solver_input, resolve_patient, resolve_tone
+    from .arguments import check_pathology_input, check_solver_input, resolve_patient
+    from .calibrations import resolve_tone
 
     tone, _ = resolve_tone(tone, calibration)
     alpha, tone, _ = check_solver_input(alpha, tone, "proxsuite")
@@ -444,8 +445,8 @@ def _setting(deviation_pd, kind, patient, pathology, procedure, alpha, tone, cal
 
 def _nominal(st: _Setting, resection_mm: float = 0.0):
     """(PathologyModel, r* mm) of the nominal eye for one eye's share, by the plan's own
-    functions (planning.explain_deviation, the jitted recession fit)."""
-    from .planning import explain_deviation, healthy_activations
+    functions (stepwise.explain_deviation, the jitted recession fit)."""
+    from .stepwise import explain_deviation, healthy_activations
 
     act = healthy_activations(st.pm, alpha=st.alpha, tone=st.tone).activations
     path = explain_deviation(st.pm, act, st.muscle, st.kind, st.target_pd, st.pathology,
@@ -545,7 +546,7 @@ def recession_gradient(pm, kind: str, deviation_pd: float, *, alpha=DEFAULT_ALPH
 
     Returns {parameter: mm per 1 SD}. ``nominal``: (pathology parameter — the comitant
     offset in rad or the force ratio —, r* in m) of the nominal eye when already computed."""
-    from .planning import default_tone
+    from .calibrations import default_tone
 
     tone = default_tone() if tone is None else float(tone)
     st = _setting(deviation_pd, kind, pm, pathology, "unilateral", alpha, tone, None, None,

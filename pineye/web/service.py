@@ -36,7 +36,7 @@ from ..errors import InputError, NoSolutionError
 from ..model import variants as _variants
 from ..model.patient import load_patient_text, to_urdf
 from ..solvers.versions import DEFAULT_LATERAL_DEG as _DEFAULT_LATERAL_DEG
-from ..surgery import planning as _planning
+from ..surgery import arguments as _arguments, planning as _planning, stepwise as _stepwise
 from ..surgery import procedures as _procedures
 from ..surgery.cases import case_from_plan, patient_label
 from ..surgery.operations import Operation
@@ -215,9 +215,9 @@ def _measured_table(form) -> dict | None:
         if not math.isfinite(x):
             raise InputProblem(f"nine-position table, {p}: must be a finite number, got {x}",
                                f"m_{p}")
-        if abs(x) > _planning.MAX_DEVIATION_PD:
+        if abs(x) > _arguments.MAX_DEVIATION_PD:
             raise InputProblem(f"nine-position table, {p}: {x:g} PD is beyond "
-                               f"{_planning.MAX_DEVIATION_PD:g} PD", f"m_{p}")
+                               f"{_arguments.MAX_DEVIATION_PD:g} PD", f"m_{p}")
         out[p] = x
     return out
 
@@ -264,7 +264,7 @@ def read_form(form, upload: tuple[str, bytes] | None = None) -> PlanRequest:
             argv.append(f"--{name.replace('_', '-')}={_text(form, name)}")
     if direction and direction not in ("exo", "eso"):
         # not a CLI flag: the library's own message for a bad kind
-        _planning_message(lambda: _planning.check_pathology_input(1.0, direction, None))
+        _planning_message(lambda: _arguments.check_pathology_input(1.0, direction, None))
     args = _parse_cli("plan", argv)
     try:  # the command line's check that a deviation is given, with its message
         _cli_decide.prepare(args)
@@ -334,7 +334,7 @@ def _uploaded_patient(digest: str, text: str, name: str):
 def request_patient(req: PlanRequest):
     """The PatientModel of a request: the uploaded file, an eye generated from refraction or
     axial length (in memory), or the bundled emmetropic eye (through
-    :func:`pineye.surgery.planning.resolve_patient`, the one loader of a patient argument,
+    :func:`pineye.surgery.arguments.resolve_patient`, the one loader of a patient argument,
     as the command line's default). The form's fields are turned into a patient here; the
     patient is loaded and its model choices applied there. Nothing is written to disk."""
     if req.patient_text is not None:
@@ -349,7 +349,7 @@ def request_patient(req: PlanRequest):
         return pm
     refraction = req.refraction_d or 0.0
     if refraction == 0.0 and req.axial_length_mm is None and req.eye == "right":
-        return _planning.resolve_patient(None)  # the bundled file, as the CLI's default
+        return _arguments.resolve_patient(None)  # the bundled file, as the CLI's default
     try:
         return _generated_patient(refraction + 0.0, req.axial_length_mm, req.eye)
     except USER_ERRORS as exc:
@@ -410,7 +410,7 @@ def _dose_response(p, pm, planned_mm, caption) -> DoseResponse:
     top_range = RECESSION_SEARCH_RANGE_M[1] / MM
     top = min(top_range, max(p.cap_mm, p.recession_mm) + 1.0)
     rs = np.linspace(0.0, top, DOSE_POINTS)
-    mask = _planning.MUSCLE_MASKS[eye.muscle]
+    mask = _stepwise.MUSCLE_MASKS[eye.muscle]
     # the muscle carrying the force ratio when it is not the recessed one (paretic)
     sick = None if eye.pathology_muscle in (None, eye.muscle) else eye.mask
     args = (eye.model, eye.primary_activations, mask, eye.force_ratio)
@@ -418,13 +418,13 @@ def _dose_response(p, pm, planned_mm, caption) -> DoseResponse:
     for k in range(0, DOSE_POINTS, 3):
         chunk = [float(r) for r in rs[k:k + 3]]
         try:
-            devs = _planning.simulate_recessions(*args, chunk, sick)
+            devs = _stepwise.simulate_recessions(*args, chunk, sick)
             pairs = zip(chunk, devs)
         except NoSolutionError:
             pairs = []
             for r in chunk:
                 try:
-                    pairs.append((r, _planning.simulate_recession(*args, r, sick)))
+                    pairs.append((r, _stepwise.simulate_recession(*args, r, sick)))
                 except NoSolutionError:
                     pass
         for r, d in pairs:

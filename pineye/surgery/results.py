@@ -1,0 +1,161 @@
+"""The results of a plan and of a what-if: :class:`Deviation`, :class:`StepInfo`,
+:class:`Plan`, :class:`Simulation`.
+
+Plain frozen dataclasses (clinical units at the edge: mm of sclera, PD, deg, as each field's
+name says), serialised by :class:`pineye.records.Record` (``to_dict``/``to_json``). They are
+computed by :mod:`pineye.surgery.planning` (:func:`~pineye.surgery.planning.plan`,
+:func:`~pineye.surgery.planning.simulate`) and read by every layer above.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..records import Record
+from ..units import pd_from_rad
+from .pathology import DEFAULT_PATHOLOGY
+
+
+@dataclass(frozen=True)
+class Deviation(Record):
+    """A gaze deviation in clinical units: + horizontal = exo (abducted), + vertical = hyper
+    (elevated), + torsion = excyclo (extorted).
+
+    Attributes: ``horizontal_pd`` (prism dioptres, 100 tan of the angle), ``vertical_pd``
+    (PD), ``torsion_deg`` (degrees).
+    """
+
+    horizontal_pd: float
+    vertical_pd: float
+    torsion_deg: float
+
+    @classmethod
+    def from_angles(cls, angles_rad) -> "Deviation":
+        h, v, t = (float(x) for x in np.asarray(angles_rad))
+        return cls(float(pd_from_rad(h)), float(pd_from_rad(v)), math.degrees(t))
+
+
+@dataclass(frozen=True)
+class StepInfo(Record):
+    """One step of a plan: its solver's ``iterations`` and its ``wall_time_s`` (s; None
+    where the step ran inside one compiled program, whose time is the program's)."""
+
+    iterations: int
+    wall_time_s: float | None
+
+
+@dataclass(frozen=True)
+class Plan(Record):
+    """A one-muscle recession plan (:func:`plan`, :func:`pineye.plan_measured`): the eye, the
+    pathology that explains its deviation, the recession that corrects it, and what it
+    leaves. Clinical units (mm of sclera, PD, deg) as the names say; forces in N, torques in
+    N·m. ``to_dict``/``to_json``: :mod:`pineye.records`.
+
+    Attributes:
+
+    - ``patient``: the patient file (path) or the bundled eye's name; ``side``: "right" or
+      "left"; ``kind``: "exo" or "eso"; ``muscle``: the recessed muscle (LR for exo, MR for
+      eso); ``deviation_pd``: the primary-gaze deviation planned for (PD, > 0);
+      ``pulleys``: "active" or "fixed".
+    - ``healthy_activations``: muscle -> activation in [0, 1] holding primary gaze in the
+      healthy eye (order MUSCLES); ``activation_residual_torque_nm``: the torque that QP
+      leaves (3 components, N·m); ``activation_kkt_residual``: its KKT residual
+      (dimensionless); ``qp_solver``, ``alpha`` (QP regularisation, dimensionless), ``tone``
+      (planning tone, activation) and ``tone_source`` (where the tone came from).
+    - ``force_ratio``: the fitted multiple of ``pathology_muscle``'s nominal F_max (1.0 for
+      a comitant pathology); ``fitted_f_max_n``: that muscle's F_max after the fit (N).
+    - ``recession_mm``: the exact recession r* zeroing the primary-gaze deviation (mm of
+      sclera, along the globe); ``recession_chord_mm``: the straight distance the insertion
+      moves (mm); ``rounded_recession_mm``: r* on the 0.5 mm surgical grid, within the cap
+      (mm); ``residual`` and ``rounded_residual``: the :class:`Deviation` the exact and the
+      rounded recession leave; ``cap_mm``: the safety cap (mm); ``exceeds_cap``: r* >
+      cap; ``residual_at_cap``: the deviation left at the cap (None within it);
+      ``advice``: the plan in one sentence.
+    - ``steps``: step name -> {"iterations", "wall_time_s"} (:class:`StepInfo`; s);
+      ``wall_time_s``: the whole plan (s).
+    - ``pathology``: "comitant", "overacting" or "paretic"
+      (:mod:`pineye.surgery.pathology`); ``pathology_muscle``: the muscle whose F_max is
+      scaled (None: comitant); ``innervation_offset_deg`` and
+      ``innervation_vertical_offset_deg``: the comitant command's abduction (exo +) and
+      elevation (hyper +) offsets (deg; 0 otherwise; the vertical one is fitted only from a
+      measured field); ``patient_activations``: muscle -> the command the patient's eye
+      receives in primary gaze once aligned (activation); ``preop_activations``: the
+      command it receives before surgery (comitant: the horizontal recti's for primary gaze
+      + offset, the cyclovertical muscles' for its own position, :mod:`pineye.model.innervation`;
+      a strength pathology: the same as ``patient_activations``).
+    - ``force_law``, ``objective``, ``paths``: the model's muscle force law, activation
+      objective and muscle paths (:mod:`pineye.model.forcelaw`, ``objective``, ``paths``).
+    """
+
+    patient: str
+    side: str
+    kind: str
+    muscle: str
+    deviation_pd: float
+    pulleys: str
+    healthy_activations: dict[str, float]
+    activation_residual_torque_nm: list[float]
+    activation_kkt_residual: float
+    qp_solver: str
+    alpha: float
+    tone: float
+    tone_source: str
+    force_ratio: float
+    fitted_f_max_n: float
+    recession_mm: float
+    recession_chord_mm: float
+    rounded_recession_mm: float
+    rounded_residual: Deviation
+    residual: Deviation
+    cap_mm: float
+    exceeds_cap: bool
+    residual_at_cap: Deviation | None
+    advice: str
+    steps: dict[str, dict] = field(default_factory=dict)
+    wall_time_s: float = 0.0
+    pathology: str = DEFAULT_PATHOLOGY
+    pathology_muscle: str | None = None
+    innervation_offset_deg: float = 0.0
+    patient_activations: dict[str, float] = field(default_factory=dict)
+    force_law: str = ""
+    innervation_vertical_offset_deg: float = 0.0
+    objective: str = ""
+    paths: str = ""
+    preop_activations: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Simulation(Record):
+    """What a given recession leaves (:func:`simulate`) in the eye whose pathology explains
+    ``deviation_pd``. ``to_dict``/``to_json``: :mod:`pineye.records`.
+
+    Attributes: ``patient``, ``kind``, ``muscle`` (as in :class:`Plan`); ``deviation_pd``:
+    the measured primary deviation (PD); ``recession_mm``: the recession simulated (mm of
+    sclera); ``recession_chord_mm``: the insertion's straight displacement (mm);
+    ``force_ratio``: the fitted F_max multiple (1.0 comitant); ``before`` and ``after``: the
+    primary-gaze :class:`Deviation` of the unoperated and the operated eye; ``cap_mm``: the
+    safety cap (mm); ``exceeds_cap``: always False (a recession beyond the cap is refused);
+    ``pathology``, ``pathology_muscle``, ``innervation_offset_deg`` (deg, exo +),
+    ``force_law``, ``objective``, ``paths``: as in :class:`Plan`.
+    """
+
+    patient: str
+    kind: str
+    muscle: str
+    deviation_pd: float
+    recession_mm: float
+    recession_chord_mm: float
+    force_ratio: float
+    before: Deviation
+    after: Deviation
+    cap_mm: float
+    exceeds_cap: bool
+    pathology: str = DEFAULT_PATHOLOGY
+    pathology_muscle: str | None = None
+    innervation_offset_deg: float = 0.0
+    force_law: str = ""
+    objective: str = ""
+    paths: str = ""
