@@ -135,9 +135,9 @@ def test_baseline_reaches_the_gradient_plan(pm):
     assert free.recession_torque_evaluations >= 3
     work = baseline.gradient_pipeline_work(
         pm.patient, jnp.asarray(list(grad.healthy_activations.values())), batch.muscle_mask("LR"),
-        math.atan(pd / 100.0), grad.steps["recession"]["iterations"])
+        math.atan(pd / 100.0), grad.steps["recession"].iterations)
     assert work.force_ratio == pytest.approx(grad.force_ratio, rel=1e-12)
-    assert work.pathology_iterations == grad.steps["pathology"]["iterations"]
+    assert work.pathology_iterations == grad.steps["pathology"].iterations
     assert work.equilibrium_newton_iterations >= work.pathology_iterations
     assert work.torque_passes > 0
 

@@ -281,8 +281,8 @@ def measure_warm_plans(n: int, lo: float = 15.0, hi: float = 35.0) -> dict:
         p = planning.plan(float(d), "exo")
         walls.append(time.perf_counter() - t)
         for s in STEPS:
-            steps[s].append(p.steps[s]["wall_time_s"] or 0.0)  # None: inside one program
-            iterations[s].append(p.steps[s]["iterations"])
+            steps[s].append(p.steps[s].wall_time_s or 0.0)  # None: inside one program
+            iterations[s].append(p.steps[s].iterations)
     total = sum(walls)
     share = {s: sum(steps[s]) / total for s in STEPS}
     share["other"] = 1.0 - sum(share.values())
@@ -327,7 +327,7 @@ def measure_batch(n: int, seed: int = 0) -> dict:
         "first_call_converged": int(first.converged.sum()),
         "wall_s": warm.wall_time_s,
         "per_patient_ms": 1e3 * warm.wall_time_s / n,
-        "steps_s": dict(warm.step_times_s),
+        "steps_s": {k: s.wall_time_s for k, s in warm.steps.items()},
         "qp_fallbacks": int((warm.qp_iterations > 0).sum()),
         "qp_loop_s": loop_s,
         "qp_loop_solved": int(loop_ok.sum()),
@@ -360,17 +360,17 @@ def measure_baseline(n: int, lo: float = 15.0, hi: float = 35.0, cost_batch: int
     for d in (np.linspace(lo, hi, n) if n > 1 else np.array([25.0])):
         d = float(d)
         p = planning.plan(d, "exo", pathology="overacting")  # the baseline's pathology
-        grad_s = sum(p.steps[s]["wall_time_s"] or 0.0
+        grad_s = sum(p.steps[s].wall_time_s or 0.0
                      for s in ("activation", "pathology", "recession", "program") if s in p.steps)
         b = baseline.baseline_plan(d, "exo")
         work = baseline.gradient_pipeline_work(
             pm.patient, jnp.asarray([p.healthy_activations[m] for m in p.healthy_activations]),
-            mask, math.atan(d / 100.0), p.steps["recession"]["iterations"])
+            mask, math.atan(d / 100.0), p.steps["recession"].iterations)
         rows.append({
             "deviation_pd": d,
             "gradient_s": grad_s,
             "baseline_s": b.wall_time_s,
-            "baseline_steps_s": b.step_times_s,
+            "baseline_steps_s": {k: s.wall_time_s for k, s in b.steps.items()},
             "baseline_torque_evaluations": b.torque_evaluations,
             "baseline_pathology_evaluations": b.pathology_torque_evaluations,
             "baseline_recession_evaluations": b.recession_torque_evaluations,
@@ -450,8 +450,8 @@ def measure_uncertainty(draws: int, seed: int = 0, repeats: int = 3) -> dict:
         out[name] = {"options": len(runs[0].options),
                      "wall_s": statistics.median(r.wall_time_s for r in runs),
                      "cpu_s": statistics.median(cpu), "load_average": load,
-                     "steps_s": {k: statistics.median(r.step_times_s[k] for r in runs)
-                                 for k in runs[0].step_times_s}}
+                     "steps_s": {k: statistics.median(r.steps[k].wall_time_s for r in runs)
+                                 for k in runs[0].steps}}
     out["best_option_mm"], out["nominal_option_mm"] = first.best_option_mm, first.nominal_option_mm
     return out
 

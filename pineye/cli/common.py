@@ -75,9 +75,9 @@ def format_plan(p) -> str:
            if p.exceeds_cap else "respected"),
     ]
     lines += ["", "  " + p.advice, "",
-              "  steps: " + ", ".join(f"{k} {v['iterations']} it"
-                                      + ("" if v["wall_time_s"] is None
-                                         else f" {v['wall_time_s'] * 1e3:.1f} ms")
+              "  steps: " + ", ".join(f"{k} {v.iterations} it"
+                                      + ("" if v.wall_time_s is None
+                                         else f" {v.wall_time_s * 1e3:.1f} ms")
                                       for k, v in p.steps.items())
               + f"; total {p.wall_time_s * 1e3:.1f} ms"]
     return "\n".join(lines)

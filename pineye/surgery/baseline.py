@@ -52,6 +52,7 @@ from .recession import RECESSION_SEARCH_RANGE_M, primary_torque_after
 from ..units import MM, NMM_PER_NM
 from . import arguments, stepwise
 from .kernels import jit_fit_force_ratio, jit_with_force_ratio
+from .results import StepInfo, total_time_s
 from ..errors import PineyeError, SolverError
 
 BRACKET_STEP = 0.25  # force-ratio step when growing the pathology bracket from k = 1
@@ -140,7 +141,7 @@ class BaselineResult:
     pathology_equilibrium_solves: int
     recession_torque_evaluations: int
     stable: bool
-    step_times_s: dict = field(default_factory=dict)
+    steps: dict[str, StepInfo] = field(default_factory=dict)  # step -> its wall time (s)
 
     @property
     def torque_evaluations(self) -> int:
@@ -148,7 +149,7 @@ class BaselineResult:
 
     @property
     def wall_time_s(self) -> float:
-        return float(sum(self.step_times_s.values()))
+        return total_time_s(self.steps)
 
 
 def baseline_plan(deviation_pd: float, kind: str = "exo", *, patient=None,
@@ -231,7 +232,7 @@ def baseline_plan(deviation_pd: float, kind: str = "exo", *, patient=None,
         activations=np.asarray(act.activations), force_ratio=float(ratio),
         recession_mm=float(res.x) / MM,
         pathology_torque_evaluations=counter.n, pathology_equilibrium_solves=state["solves"],
-        recession_torque_evaluations=rec_counter.n, stable=stable, step_times_s=times,
+        recession_torque_evaluations=rec_counter.n, stable=stable, steps=StepInfo.timed(times),
     )
 
 

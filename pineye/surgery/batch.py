@@ -56,6 +56,7 @@ from ..solvers.boxqp import ACTIVE_SET_STEPS, box_qp, gaze_activations  # noqa: 
 from ..model.patient import MUSCLES, Patient
 from ..model.rotations import fick_from_rotation
 from .recession import fit_recession, recessed, recession_chord
+from .results import StepInfo
 from ..model.perturbations import ANTAGONIST, OPERATED, PARAMETER_NAMES as PERTURBED_PARAMETERS, \
     default_sd, perturbed_patient
 from ..model.physical import physical_problems
@@ -201,7 +202,8 @@ class BatchPlan(Record):
     displacement (mm); ``recession_converged`` (converged and not pinned at the search
     bound), ``recession_iterations``; ``residual_pd`` (n,) the horizontal deviation the
     exact recession leaves (PD); ``residual_ok``: that equilibrium converged and is stable;
-    ``step_times_s`` (step -> s) and ``wall_time_s`` (s).
+    ``steps``: step name -> :class:`~pineye.surgery.results.StepInfo` (its wall time, s;
+    the per-patient iterations are the fields above) and ``wall_time_s`` (s).
     """
 
     kind: str
@@ -219,7 +221,7 @@ class BatchPlan(Record):
     recession_iterations: np.ndarray
     residual_pd: np.ndarray  # (n,) horizontal deviation left by the exact recession
     residual_ok: np.ndarray  # that equilibrium converged and is stable
-    step_times_s: dict = field(default_factory=dict)
+    steps: dict[str, StepInfo] = field(default_factory=dict)
     wall_time_s: float = 0.0
 
     @property
@@ -257,7 +259,7 @@ def plan_batch(patients: Patient, deviations_pd, kind: str = "exo", *,
     patients: a stacked Patient (leading axis n); deviations_pd: (n,) measured deviations
     (PD > 0); kind: "exo" (LR) or "eso" (MR); alpha, tone, solver as in
     :func:`pineye.surgery.planning.plan`; qp: "batched" or "loop" (module docstring).
-    ``step_times_s`` holds the wall time (s) of each step: with qp="batched" and proxsuite
+    ``steps`` holds the wall time (s) of each step: with qp="batched" and proxsuite
     as the reference solver, one step, "program" (the compiled plan program under vmap);
     otherwise activation_map (vmapped torque maps), activation_qp (the proxsuite calls),
     pathology, recession, simulation.
@@ -318,7 +320,7 @@ def plan_batch(patients: Patient, deviations_pd, kind: str = "exo", *,
         recession_iterations=np.asarray(rec.iterations),
         residual_pd=residual_pd,
         residual_ok=np.asarray(residual_ok),
-        step_times_s=times,
+        steps=StepInfo.timed(times),
         wall_time_s=t5 - t_start,
     )
 
@@ -360,7 +362,7 @@ def _plan_batch_program(patients, dev, kind, muscle, alpha, tone, t_start):
         recession_converged=np.asarray(out.recession.status) == Status.CONVERGED,
         recession_iterations=np.asarray(out.recession.iterations),
         residual_pd=residual_pd, residual_ok=eq_ok,
-        step_times_s={"program": t1 - t_start}, wall_time_s=t1 - t_start)
+        steps=StepInfo.timed({"program": t1 - t_start}), wall_time_s=t1 - t_start)
 
 
 def batch_activations(patients: Patient, *, alpha: float = DEFAULT_ALPHA, tone: float,

@@ -73,6 +73,7 @@ from ..solvers.activation import activation_tangent
 from ..solvers.equilibrium import equilibrium
 from ..solvers.versions import clinical_fick, listing_rotation_array
 from .measurements import MAX_PD, POSITIONS, Measurements, read_measurements
+from .results import StepInfo
 from .pathology import (FORCE_RATIO_RANGE, PARETIC_RATIO_RANGE, pathological_muscle,
                         with_force_ratio)
 
@@ -512,7 +513,7 @@ def plan_measured(measurements, kind: str = "exo", *, muscle: str | None = None,
     alpha = opts.alpha
     cap = recession_cap_mm(muscle, cap_mm)
     primary = abs(_as_measurements(measurements).primary.horizontal_pd)
-    steps = {"pathology": {"iterations": f.iterations, "wall_time_s": f.wall_time_s}}
+    steps = {"pathology": StepInfo(f.iterations, f.wall_time_s)}
     p = planning.plan_for_pathology(pm, act, path, muscle, kind, primary, cap, alpha=alpha,
                                     tone=tone, tone_source=tone_source, steps=steps,
                                     t_start=t0)

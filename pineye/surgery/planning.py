@@ -50,8 +50,8 @@ def plan(deviation_pd: float, kind: str = "exo", *, muscle: str | None = None, p
     records the tone and its source); pathology: "comitant" (default), "overacting" or
     "paretic" (:mod:`pineye.surgery.pathology`); force_law: "lti" or "hill" (default: the
     patient model's, :mod:`pineye.model.forcelaw`); objective: "activation" or "recruitment"
-    (default: the patient model's, :mod:`pineye.model.objective`).
-    the patient model's, :mod:`pineye.model.paths`).
+    (default: the patient model's, :mod:`pineye.model.objective`); paths: "straight" or
+    "wrapped" (default: the patient model's, :mod:`pineye.model.paths`).
 
     ``options``: a :class:`pineye.options.ModelOptions` holding those choices (pulleys,
     pathology, force_law, objective, paths, tone, calibration, alpha, solver: its defaults
@@ -94,8 +94,8 @@ def plan_reference(pm: PatientModel, muscle: str, kind: str, deviation_pd: float
     t1 = time.perf_counter()
     path = explain_deviation(pm, act.activations, muscle, kind, deviation_pd, pathology,
                              alpha=alpha, tone=tone, solver=solver)
-    steps = {"activation": StepInfo(int(act.iterations or 0), t1 - t0).to_dict(),
-             "pathology": StepInfo(path.iterations, time.perf_counter() - t1).to_dict()}
+    steps = {"activation": StepInfo(int(act.iterations or 0), t1 - t0),
+             "pathology": StepInfo(path.iterations, time.perf_counter() - t1)}
     return plan_for_pathology(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
                               tone=tone, tone_source=tone_source, steps=steps, t_start=t_start)
 
@@ -213,11 +213,11 @@ def plan_compiled(pm: PatientModel, muscle: str, kind: str, deviation_pd: float,
                            np.asarray(out.healthy_residual_torque_nm), float(out.healthy_kkt),
                            "proxsuite", float(alpha), float(tone), ACTIVE_SET_STEPS,
                            objective_name(pm.patient))
-    steps = {"activation": {"iterations": ACTIVE_SET_STEPS, "wall_time_s": None},
-             "pathology": {"iterations": path.iterations, "wall_time_s": None},
-             "recession": {"iterations": int(out.recession.iterations), "wall_time_s": None},
-             "simulation": {"iterations": 3, "wall_time_s": None},
-             "program": {"iterations": 1, "wall_time_s": t1 - t0}}
+    steps = {"activation": StepInfo(ACTIVE_SET_STEPS, None),
+             "pathology": StepInfo(path.iterations, None),
+             "recession": StepInfo(int(out.recession.iterations), None),
+             "simulation": StepInfo(3, None),
+             "program": StepInfo(1, t1 - t0)}
     return _assemble_plan(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
                           tone=tone, tone_source=tone_source, steps=steps, t_start=t_start,
                           r_mm=r_mm, chord_mm=float(out.recession_chord_m) / MM,
@@ -249,8 +249,8 @@ def plan_for_pathology(pm: PatientModel, act, path: PathologyModel, muscle: str,
     at_cap = capped if exceeds else None
     t4 = time.perf_counter()
     steps = {**steps,
-             "recession": StepInfo(int(rec.iterations), t3 - t2).to_dict(),
-             "simulation": StepInfo(3, t4 - t3).to_dict()}
+             "recession": StepInfo(int(rec.iterations), t3 - t2),
+             "simulation": StepInfo(3, t4 - t3)}
     return _assemble_plan(pm, act, path, muscle, kind, deviation_pd, cap, alpha=alpha,
                           tone=tone, tone_source=tone_source, steps=steps, t_start=t_start,
                           r_mm=r_mm, chord_mm=chord_mm, rounded=rounded, residual=residual,

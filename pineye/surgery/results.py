@@ -40,11 +40,27 @@ class Deviation(Record):
 
 @dataclass(frozen=True)
 class StepInfo(Record):
-    """One step of a plan: its solver's ``iterations`` and its ``wall_time_s`` (s; None
-    where the step ran inside one compiled program, whose time is the program's)."""
+    """One step of a computation (a plan, a batch, an uncertainty run, the gradient-free
+    baseline): the one record of a step's work and time, carried by every result as
+    ``steps``: step name -> StepInfo.
 
-    iterations: int
+    Attributes: ``iterations``: the step's solver iterations (None where the step has no
+    single count: a batch's steps, whose per-patient counts are the batch's own fields, and
+    the steps of an uncertainty run); ``wall_time_s``: the step's wall time (s; None where
+    the step ran inside one compiled program, whose time is the program's step)."""
+
+    iterations: int | None
     wall_time_s: float | None
+
+    @classmethod
+    def timed(cls, seconds: dict) -> dict[str, "StepInfo"]:
+        """step name -> wall time (s) as step name -> StepInfo without an iteration count."""
+        return {k: cls(None, float(v)) for k, v in seconds.items()}
+
+
+def total_time_s(steps: dict) -> float:
+    """The sum of the steps' wall times (s; a step timed inside a program counts 0)."""
+    return float(sum(s.wall_time_s or 0.0 for s in steps.values()))
 
 
 @dataclass(frozen=True)
@@ -74,7 +90,7 @@ class Plan(Record):
       rounded recession leave; ``cap_mm``: the safety cap (mm); ``exceeds_cap``: r* >
       cap; ``residual_at_cap``: the deviation left at the cap (None within it);
       ``advice``: the plan in one sentence.
-    - ``steps``: step name -> {"iterations", "wall_time_s"} (:class:`StepInfo`; s);
+    - ``steps``: step name -> :class:`StepInfo` (its iterations and wall time, s);
       ``wall_time_s``: the whole plan (s).
     - ``pathology``: "comitant", "overacting" or "paretic"
       (:mod:`pineye.surgery.pathology`); ``pathology_muscle``: the muscle whose F_max is
@@ -114,7 +130,7 @@ class Plan(Record):
     exceeds_cap: bool
     residual_at_cap: Deviation | None
     advice: str
-    steps: dict[str, dict] = field(default_factory=dict)
+    steps: dict[str, StepInfo] = field(default_factory=dict)
     wall_time_s: float = 0.0
     pathology: str = DEFAULT_PATHOLOGY
     pathology_muscle: str | None = None

@@ -95,6 +95,7 @@ from .pathology import (DEFAULT_PATHOLOGY, aligned_command, check_pathology,
                         with_force_ratio)
 from ..model.insertions import recession_path, with_insertion
 from .recession import RECESSION_SEARCH_RANGE_M, fit_recession, read_recession_fit, recessed
+from .results import StepInfo
 
 from ..choices import DEFAULT_DRAWS, DEFAULT_SEED, DEFAULT_WINDOW_MM  # noqa: E402
 SUCCESS_PD = 10.0  # motor success: within 10 PD (Hatt 2012)
@@ -311,7 +312,8 @@ class DoseUncertainty(Record):
     dose (PD over the draws); ``recession_mean_sampled_mm``, ``recession_sd_sampled_mm``:
     r* over the draws (mm); ``recession_sd_gradient_mm``: its first-order SD from the
     gradient (mm); ``gradient``: the :class:`GradientTerm` of each parameter;
-    ``wall_time_s`` and ``step_times_s`` (s); ``procedure``, ``pathology``,
+    ``wall_time_s`` (s) and ``steps`` (step name -> :class:`~pineye.surgery.results.StepInfo`,
+    its wall time, s); ``procedure``, ``pathology``,
     ``pathology_detail``, ``resection_mm`` (mm; recess-resect's split): what the options
     are.
     """
@@ -336,7 +338,7 @@ class DoseUncertainty(Record):
     recession_sd_gradient_mm: float
     gradient: list
     wall_time_s: float = 0.0
-    step_times_s: dict = field(default_factory=dict)
+    steps: dict[str, StepInfo] = field(default_factory=dict)
     # what the options are: "unilateral" (recess ``muscle``), "bilateral" (recess ``muscle``
     # in both eyes by the option, each eye carrying half the deviation angle) or
     # "recess-resect" (recess ``muscle`` by the option, resect its antagonist by
@@ -692,7 +694,7 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
         recession_mean_sampled_mm=float(np.mean(r_draws[r_ok])) if r_ok.any() else math.nan,
         recession_sd_sampled_mm=float(np.std(r_draws[r_ok])) if r_ok.any() else math.nan,
         recession_sd_gradient_mm=sd_lin, gradient=grad_terms,
-        wall_time_s=time.perf_counter() - t_start, step_times_s=times, procedure=procedure,
+        wall_time_s=time.perf_counter() - t_start, steps=StepInfo.timed(times), procedure=procedure,
         pathology=pathology, pathology_detail=describe_pathology_refit(pathology, st.muscle),
         resection_mm=float(resection_mm))
 
