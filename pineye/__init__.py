@@ -74,6 +74,8 @@ _LAZY = {
     "HessChart": "pineye.clinical.hess",
     "HessPoint": "pineye.clinical.hess",
     "describe_patient": "pineye.clinical.describe",
+    "PatientDescription": "pineye.clinical.describe",
+    "MuscleAtPrimary": "pineye.clinical.describe",
     # other engines
     "export_osim": "pineye.interop.opensim",
     "import_osim": "pineye.interop.opensim",

@@ -1544,7 +1544,7 @@ def test_api_cases_of_the_second_pass(tmp_path, patient_model):
 
     spec = variants.reference_spec("right")
     for given in (spec, str(DEFAULT_PATIENT_FILE), DEFAULT_PATIENT_FILE, None):
-        assert describe_patient(given)["side"] == "right"
+        assert describe_patient(given).side == "right"
     for bad in (3, patient_model.patient, "a\x00b", b"x"):
         with pytest.raises(InputError, match="describe_patient needs a|must be a non-empty path"):
             describe_patient(bad)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +21,7 @@ from ..model.patient import MUSCLES, PULLEYS, RECTI, PatientModel, PatientSpec
 from ..model.plant import muscle_state, net_torque
 from ..model.rotations import exp_so3
 from ..errors import InputError
+from ..records import Record
 
 TILT_GAZE_DEG = 20.0
 # Gaze rotation axis orthogonal to each rectus's main action (head frame, right-eye signs):
@@ -106,6 +108,65 @@ def arcs_of_contact_mm(patient) -> dict:
     return {m: float(arcs[MUSCLES.index(m)]) * 1e3 for m in RECTI}
 
 
+@dataclass(frozen=True)
+class MuscleAtPrimary(Record):
+    """One muscle of a :class:`PatientDescription`, at primary gaze.
+
+    Attributes: ``path_length_mm``: origin (through the pulley) to insertion (mm);
+    ``fibre_length_norm``: fibre length over its optimal length (dimensionless);
+    ``active_factor`` and ``passive_factor``: the force law's f_A and f_P at that length
+    (dimensionless); ``passive_force_n``: the tension at zero activation (N);
+    ``moment_arm_mm``: the torque per newton of tension about the head's x, y, z axes (mm,
+    i.e. N·mm/N); ``actions``: the clinical actions it implies (``horizontal``,
+    ``vertical``, ``torsional`` and the ``primary`` one, :func:`actions_of`);
+    ``insertion_projection_mm``: the insertion's projection on the globe (mm, as the patient
+    file states it); ``activation_holding_primary``: the healthy activation holding primary
+    gaze (the planning QP, activation in [0, 1]); ``force_holding_primary_n``: the tension
+    at that activation (N).
+    """
+
+    path_length_mm: float
+    fibre_length_norm: float
+    active_factor: float
+    passive_factor: float
+    passive_force_n: float
+    moment_arm_mm: list[float]
+    actions: dict[str, str]
+    insertion_projection_mm: float
+    activation_holding_primary: float
+    force_holding_primary_n: float
+
+
+@dataclass(frozen=True)
+class PatientDescription(Record):
+    """A patient's plant as ``pineye describe`` reports it (:func:`describe_patient`).
+    ``to_dict``/``to_json``: :mod:`pineye.records` (``pineye describe --json``).
+
+    Attributes: ``patient``: the patient's name; ``file``: its patient file (None: built in
+    memory); ``side``: "right" or "left"; ``pulleys``: "active" or "fixed", the variant
+    described; ``globe_semi_axes_mm``: the globe's semi-axes (axial, vertical, horizontal;
+    mm); ``globe_centre_mm``: its geometric centre from the centre of rotation (x anterior,
+    y up, z; mm); ``muscles``: muscle -> :class:`MuscleAtPrimary` (order MUSCLES);
+    ``net_passive_torque_primary_nm``: the net passive torque at primary gaze (head x, y,
+    z; N·m); ``torque_axis_tilt_fraction``: rectus -> pulley variant ("none", "fixed",
+    "active") -> gaze ("+20", "-20" deg) -> {"total", "in_plane"}: the torque axis's tilt
+    over the gaze angle (dimensionless; 0.5 = Listing's half-angle,
+    :func:`torque_axis_tilt`); ``arc_of_contact_mm``: rectus -> its arc of contact at
+    primary gaze on wrapped paths (mm, :func:`arcs_of_contact_mm`).
+    """
+
+    patient: str
+    file: str | None
+    side: str
+    pulleys: str
+    globe_semi_axes_mm: list[float]
+    globe_centre_mm: list[float]
+    muscles: dict[str, MuscleAtPrimary]
+    net_passive_torque_primary_nm: list[float]
+    torque_axis_tilt_fraction: dict[str, dict]
+    arc_of_contact_mm: dict[str, float]
+
+
 def _patient_model(patient) -> PatientModel:
     """A PatientModel from what the API accepts as a patient: a PatientModel, None (the
     bundled eye), a patient file path (str or os.PathLike) or a PatientSpec."""
@@ -124,8 +185,9 @@ def _patient_model(patient) -> PatientModel:
 
 
 def describe_patient(pm: PatientModel | PatientSpec | str | None = None,
-                     pulleys: str = "active") -> dict:
-    """The numbers ``pineye describe`` prints, SI units unless a key says otherwise.
+                     pulleys: str = "active") -> PatientDescription:
+    """The numbers ``pineye describe`` prints (:class:`PatientDescription`: units as each
+    field says).
 
     ``pm``: a PatientModel loaded with active pulleys, a PatientSpec, a patient file path or
     None (the bundled eye); ``pulleys="fixed"`` describes its fixed variant.
@@ -137,44 +199,44 @@ def describe_patient(pm: PatientModel | PatientSpec | str | None = None,
         raise InputError(f"pulleys must be 'active' or 'fixed', got {pulleys!r}")
     p = pm.patient if pulleys == "active" else pm.patient.with_fixed_pulleys()
     s = _state(jnp.eye(3), jnp.zeros(6), p)
-    muscles = {}
-    for i, m in enumerate(MUSCLES):
-        arm_mm = np.asarray(s.moment_arm[i]) * 1e3
-        muscles[m] = {
-            "path_length_mm": float(s.path_length[i]) * 1e3,
-            "fibre_length_norm": float(s.fibre_length_norm[i]),
-            "active_factor": float(s.active_factor[i]),
-            "passive_factor": float(s.passive_factor[i]),
-            "passive_force_n": float(s.tension[i]),
-            "moment_arm_mm": [float(v) for v in arm_mm],
-            "actions": actions_of(arm_mm, float(p.side)),
-            "insertion_projection_mm": float(pm.insertion_projection_m[i]) * 1e3,
-        }
-    from ..surgery.stepwise import healthy_activations# the planning tone and alpha
+    from ..surgery.stepwise import healthy_activations  # the planning tone and alpha
 
     act = healthy_activations(pm if pulleys == "active" else
                               dataclasses.replace(pm, patient=p, pulleys="fixed"))
     holding = _state(jnp.eye(3), jnp.asarray(act.activations), p)
+    muscles = {}
     for i, m in enumerate(MUSCLES):
-        muscles[m]["activation_holding_primary"] = float(act.activations[i])
-        muscles[m]["force_holding_primary_n"] = float(holding.tension[i])
+        arm_mm = np.asarray(s.moment_arm[i]) * 1e3
+        muscles[m] = MuscleAtPrimary(
+            path_length_mm=float(s.path_length[i]) * 1e3,
+            fibre_length_norm=float(s.fibre_length_norm[i]),
+            active_factor=float(s.active_factor[i]),
+            passive_factor=float(s.passive_factor[i]),
+            passive_force_n=float(s.tension[i]),
+            moment_arm_mm=[float(v) for v in arm_mm],
+            actions=actions_of(arm_mm, float(p.side)),
+            insertion_projection_mm=float(pm.insertion_projection_m[i]) * 1e3,
+            activation_holding_primary=float(act.activations[i]),
+            force_holding_primary_n=float(holding.tension[i]),
+        )
     tau = np.asarray(net_torque(jnp.eye(3), jnp.zeros(6), p))
-    return {
-        "patient": pm.name,
-        "file": str(pm.path) if pm.path else None,
-        "side": pm.side,
-        "pulleys": pulleys,
-        "globe_semi_axes_mm": [float(v) * 1e3 for v in np.asarray(p.semi_axes)],
-        "globe_centre_mm": [float(v) * 1e3 for v in np.asarray(p.globe_centre)],
-        "muscles": muscles,
-        "net_passive_torque_primary_nm": [float(v) for v in tau],
-        "torque_axis_tilt_fraction": tilt_fractions(pm.patient),
-        "arc_of_contact_mm": arcs_of_contact_mm(p),
-    }
+    return PatientDescription(
+        patient=pm.name,
+        file=str(pm.path) if pm.path else None,
+        side=pm.side,
+        pulleys=pulleys,
+        globe_semi_axes_mm=[float(v) * 1e3 for v in np.asarray(p.semi_axes)],
+        globe_centre_mm=[float(v) * 1e3 for v in np.asarray(p.globe_centre)],
+        muscles=muscles,
+        net_passive_torque_primary_nm=[float(v) for v in tau],
+        torque_axis_tilt_fraction=tilt_fractions(pm.patient),
+        arc_of_contact_mm=arcs_of_contact_mm(p),
+    )
 
 
-def format_description(d: dict) -> str:
+def format_description(description: PatientDescription) -> str:
     """Plain-text table of :func:`describe_patient`'s numbers."""
+    d = description.to_dict()
     lines = [
         f"patient {d['patient']} ({d['side']} eye, {d['pulleys']} pulleys)"
         + (f"  file: {d['file']}" if d["file"] else ""),
