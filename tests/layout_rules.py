@@ -19,7 +19,9 @@ Imports inside functions count like the ones at the top. The rules checked:
    of equal rank (siblings stay independent);
 3. no private name (``_x``) is imported from, or reached as an attribute of, another module;
 4. the module graph has no cycle (two modules importing each other, or a loop of three or
-   more), package ``__init__`` files included.
+   more), package ``__init__`` files included;
+5. inside a layer, the modules ranked in ``MODULE_RANK`` (a chain of one concept each, such
+   as the plan's) import only modules of their own or a lower rank.
 """
 
 from __future__ import annotations
@@ -45,6 +47,16 @@ RANK = {
     "web": 10,
     "pineye": 11,
     "__main__": 12,
+}
+
+# Module -> rank inside its layer, for chains of modules of one concept each: the plan's
+# results -> the tone -> the checked arguments -> the host steps -> the pipeline.
+MODULE_RANK = {
+    "pineye.surgery.results": 0,
+    "pineye.surgery.calibrations": 1,
+    "pineye.surgery.arguments": 2,
+    "pineye.surgery.stepwise": 3,
+    "pineye.surgery.planning": 4,
 }
 
 
@@ -159,6 +171,8 @@ def problems(root: Path) -> list[str]:
     for me in sorted(g.modules):
         if layer(me) not in RANK:
             found.append(f"{me} is in no ranked layer ({layer(me)!r} is not in RANK)")
+    found += [f"MODULE_RANK names {m}, which is not a module of the package"
+              for m in sorted(set(MODULE_RANK) - g.modules)]
     for me, targets in sorted(g.edges.items()):
         for t in sorted(targets):
             mine, theirs = RANK.get(layer(me)), RANK.get(layer(t))
@@ -168,6 +182,8 @@ def problems(root: Path) -> list[str]:
                 found.append(f"{me} imports {t} (a layer above)")
             elif theirs == mine and layer(me) != layer(t):
                 found.append(f"{me} imports {t} (a sibling layer of the same rank)")
+            elif MODULE_RANK.get(t, -1) > MODULE_RANK.get(me, len(MODULE_RANK)):
+                found.append(f"{me} imports {t} (a module ranked above it in its layer)")
     found += [f"import cycle: {' -> '.join(c)}" for c in cycles(g)]
     return found
 

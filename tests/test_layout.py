@@ -62,6 +62,9 @@ MUTATIONS = {
     "a private name imported": (
         "model/muscle.py", "from .globe import _GL_X",
         "pineye.model.muscle imports the private pineye.model.globe._GL_X"),
+    "a module ranked above in its layer": (
+        "surgery/results.py", "from . import arguments",
+        "pineye.surgery.results imports pineye.surgery.arguments (a module ranked above it"),
     "a private name reached through a module": (
         "model/muscle.py", "from . import globe\nY = globe._GL_W",
         "pineye.model.muscle reaches the private globe._GL_W"),
@@ -90,6 +93,14 @@ def test_the_layout_checker_catches_a_cycle_of_three(tmp_path):
     found = [p for p in layout_rules.problems(root) if p.startswith("import cycle")]
     assert found == ["import cycle: pineye.model.a3 -> pineye.model.b3 -> pineye.model.c3 "
                      "-> pineye.model.a3"], found
+
+
+def test_the_layout_checker_names_a_ranked_module_that_is_gone(tmp_path):
+    root = _mutated_copy(tmp_path, "surgery/stepwise.py", "")
+    (root / "surgery" / "stepwise.py").unlink()
+    found = layout_rules.problems(root)
+    assert "MODULE_RANK names pineye.surgery.stepwise, which is not a module of the package" \
+        in found, found
 
 
 def _raises_without_match(path: Path) -> list[str]:

@@ -203,12 +203,43 @@ def test_the_grid_rounds_halves_up_and_never_beyond_the_cap(value, cap, expected
 
 
 @pytest.mark.parametrize("kind", ["exo", "eso"])
-def test_plans_and_procedures_share_the_grid_rule(kind):
-    """The unilateral plan and the unilateral procedure report the same rounded dose."""
+def test_plans_and_procedures_share_the_grid_rule_and_are_one_family(kind):
+    """The unilateral plan and the unilateral procedure report the same rounded dose; plan,
+    plan_procedure and plan_measured's results are PlanResults with one name per shared
+    idea: the unilateral procedure and a measured plan wrapping the plan agree with the plan
+    on each (kind, deviation, doses, residuals, caps, model, options)."""
+    from pineye.surgery.fit import MeasuredPlan
     from pineye.surgery.operations import on_grid
+    from pineye.surgery.results import MuscleDose
 
     deviation = 25.0 if kind == "exo" else 15.0
     p = plan(deviation, kind)
     r = plan_procedure(deviation, kind, "unilateral")
     assert p.rounded_recession_mm == on_grid(p.recession_mm, p.cap_mm)
     assert r.doses[0].rounded_mm == p.rounded_recession_mm
+    assert p.doses == (MuscleDose("patient", p.side, p.muscle, "recession", p.recession_mm,
+                                  p.rounded_recession_mm, p.recession_chord_mm, p.cap_mm,
+                                  p.exceeds_cap),)
+    assert p.options.tone == p.tone and p.options.pathology == p.pathology == "comitant"
+    _family_member(r, p)
+    measured = MeasuredPlan(fit=None, plan=p)
+    _family_member(measured, p)
+    assert measured.steps is p.steps and measured.options == p.options
+    with pytest.raises(AttributeError, match="has no attribute 'recession_mm'"):
+        measured.recession_mm  # only the family's names are forwarded
+
+
+def _family_member(result, reference):
+    """``result`` carries every name of the plan-result family with ``reference``'s values
+    (the doses' amounts, caps and cap flags; the options)."""
+    from pineye.surgery.results import PLAN_RESULT_NAMES, PlanResult
+
+    assert isinstance(result, PlanResult)
+    for name in PLAN_RESULT_NAMES:
+        if name in ("doses", "advice", "wall_time_s", "patient"):
+            continue
+        assert getattr(result, name) == getattr(reference, name), name
+    ((mine, theirs),) = zip(result.doses, reference.doses)
+    for name in ("eye", "side", "muscle", "action", "exact_mm", "rounded_mm", "cap_mm",
+                 "exceeds_cap"):
+        assert getattr(mine, name) == getattr(theirs, name), name

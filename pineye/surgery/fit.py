@@ -73,7 +73,7 @@ from ..solvers.activation import activation_tangent
 from ..solvers.equilibrium import equilibrium
 from ..solvers.versions import clinical_fick, listing_rotation_array
 from .measurements import MAX_PD, POSITIONS, Measurements, read_measurements
-from .results import StepInfo
+from .results import PLAN_RESULT_NAMES, PlanResult, StepInfo
 from .pathology import (FORCE_RATIO_RANGE, PARETIC_RATIO_RANGE, pathological_muscle,
                         with_force_ratio)
 
@@ -484,17 +484,30 @@ def fit_measurements(measurements, kind: str = "exo", *, patient=None,
 
 
 @dataclass(frozen=True)
-class MeasuredPlan(Record):
+class MeasuredPlan(PlanResult):
     """A plan for the pathology fitted to a measured field (:func:`plan_measured`):
     ``fit``, the :class:`MeasurementFit`, and ``plan``, the
     :class:`~pineye.surgery.results.Plan` on it (its ``deviation_pd`` is the measured
-    primary one). ``to_dict``: the plan's fields and ``measurement_fit``, the fit's."""
+    primary one). ``to_dict``: the plan's fields and ``measurement_fit``, the fit's. One of
+    the family of plan results (:class:`~pineye.surgery.results.PlanResult`): the family's
+    names (``residual``, ``doses``, ``options``, ...) and the plan's ``steps`` are its
+    plan's."""
 
     fit: MeasurementFit
     plan: object  # pineye.surgery.results.Plan
 
     def record_items(self) -> dict:
         return {**self.plan.record_items(), "measurement_fit": self.fit}
+
+    @property
+    def options(self):
+        """The plan's :class:`~pineye.options.ModelOptions` (its solver included)."""
+        return self.plan.options
+
+    def __getattr__(self, name):  # only for names not found on the instance
+        if name in PLAN_RESULT_NAMES or name == "steps":
+            return getattr(self.plan, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
 
 def plan_measured(measurements, kind: str = "exo", *, muscle: str | None = None,

@@ -60,7 +60,7 @@ from ..model.paths import paths_name
 from .arguments import KINDS, check_pathology_input, check_recession_mm, resolve_patient
 from .calibrations import default_tone, model_keywords
 from .planning import plan
-from .results import Deviation
+from .results import Deviation, MuscleDose, PlanResult
 from ..options import ModelOptions, split_options
 from .recession import RECESSION_SEARCH_RANGE_M, read_recession_fit
 from ..checks import choice, number, require_finite
@@ -81,25 +81,6 @@ ANTAGONIST = {"LR": "MR", "MR": "LR"}
 
 
 # ----------------------------------------------------------------------------- results
-
-
-@dataclass(frozen=True)
-class MuscleDose(Record):
-    """One operated muscle of a plan (mm): ``eye`` ("patient" or "fellow") and its ``side``
-    ("right"/"left"), ``muscle``, ``action`` ("recession" or "resection"). ``exact_mm`` is
-    what the model solves for, ``rounded_mm`` the 0.5 mm grid amount (never beyond the cap)
-    that the post-operative outputs use; ``chord_mm`` is the caliper chord of a recession
-    (None for a resection); ``cap_mm``: the safety cap; ``exceeds_cap``: exact_mm > cap."""
-
-    eye: str
-    side: str
-    muscle: str
-    action: str
-    exact_mm: float
-    rounded_mm: float
-    chord_mm: float | None
-    cap_mm: float
-    exceeds_cap: bool
 
 
 @dataclass(frozen=True)
@@ -141,9 +122,10 @@ class EyeShare(Record):
 
 
 @dataclass(frozen=True)
-class ProcedurePlan(Record):
+class ProcedurePlan(PlanResult):
     """A plan for one procedure (:func:`plan_procedure`): doses, the deviation they leave,
-    caps, lateral incomitance. ``to_dict``/``to_json``: :mod:`pineye.records` (without
+    caps, lateral incomitance; one of the family of plan results
+    (:class:`~pineye.surgery.results.PlanResult`). ``to_dict``/``to_json``: :mod:`pineye.records` (without
     ``case``, the in-memory eyes kept for the clinical outputs).
 
     Attributes: ``procedure`` ("unilateral", "bilateral", "recess-resect") and
@@ -507,10 +489,7 @@ def two_muscle_alternatives(plan, *, patient=None, **kwargs) -> list[ProcedurePl
     Meant for a unilateral plan that exceeds its cap; ``patient`` overrides the plan's
     patient (needed when the plan was made from an in-memory PatientModel)."""
     common = dict(muscle=plan.muscle, patient=plan.patient if patient is None else patient,
-                  cap_mm=plan.cap_mm, pulleys=plan.pulleys, alpha=plan.alpha, tone=plan.tone,
-                  solver=plan.qp_solver, pathology=plan.pathology,
-                  force_law=plan.force_law or None, objective=plan.objective or None,
-                  paths=plan.paths or None)
+                  cap_mm=plan.cap_mm)
     common.update(kwargs)
-    return [plan_procedure(plan.deviation_pd, plan.kind, proc, **common)
+    return [plan_procedure(plan.deviation_pd, plan.kind, proc, options=plan.options, **common)
             for proc in ("bilateral", "recess-resect")]

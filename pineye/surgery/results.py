@@ -1,4 +1,5 @@
 """The results of a plan and of a what-if: :class:`Deviation`, :class:`StepInfo`,
+:class:`MuscleDose`, :class:`PlanResult` (the family of the three plan entry points' results),
 :class:`Plan`, :class:`Simulation`.
 
 Plain frozen dataclasses (clinical units at the edge: mm of sclera, PD, deg, as each field's
@@ -64,7 +65,72 @@ def total_time_s(steps: dict) -> float:
 
 
 @dataclass(frozen=True)
-class Plan(Record):
+class MuscleDose(Record):
+    """One operated muscle of a plan (mm): ``eye`` ("patient" or "fellow") and its ``side``
+    ("right"/"left"), ``muscle``, ``action`` ("recession" or "resection"). ``exact_mm`` is
+    what the model solves for, ``rounded_mm`` the 0.5 mm grid amount (never beyond the cap)
+    that the post-operative outputs use; ``chord_mm`` is the caliper chord of a recession
+    (None for a resection); ``cap_mm``: the safety cap; ``exceeds_cap``: exact_mm > cap."""
+
+    eye: str
+    side: str
+    muscle: str
+    action: str
+    exact_mm: float
+    rounded_mm: float
+    chord_mm: float | None
+    cap_mm: float
+    exceeds_cap: bool
+
+
+#: The names every plan result carries (field or property), one name per idea: the
+#: interface of :class:`PlanResult`.
+PLAN_RESULT_NAMES = ("patient", "side", "kind", "deviation_pd", "pulleys", "doses", "residual",
+                     "rounded_residual", "exceeds_cap", "residual_at_cap", "advice",
+                     "wall_time_s", "pathology", "force_law", "objective", "paths", "alpha",
+                     "tone", "options")
+
+
+class PlanResult(Record):
+    """The family of plan results: :class:`Plan` (:func:`pineye.plan`),
+    :class:`~pineye.surgery.procedures.ProcedurePlan` (:func:`pineye.plan_procedure`) and
+    :class:`~pineye.surgery.fit.MeasuredPlan` (:func:`pineye.plan_measured`). Each carries,
+    as a field or a property, with one name each (``PLAN_RESULT_NAMES``):
+
+    - ``patient`` (file or bundled eye's name), ``side``, ``kind`` ("exo"/"eso"),
+      ``deviation_pd`` (the primary-gaze deviation planned for, PD), ``pulleys``;
+    - ``doses``: one :class:`MuscleDose` per operated muscle (exact and 0.5 mm grid amounts,
+      chord and cap, mm; a :class:`Plan`'s one recession, its chord that of the exact
+      recession as ``recession_chord_mm``);
+    - ``residual`` and ``rounded_residual``: the primary-gaze :class:`Deviation` the exact
+      and the grid doses leave; ``exceeds_cap``: a dose beyond its cap;
+      ``residual_at_cap``: the deviation left at the cap(s) (None within them);
+    - ``advice`` (one sentence), ``wall_time_s`` (s);
+    - the model: ``pathology``, ``force_law``, ``objective``, ``paths``, ``alpha``
+      (dimensionless), ``tone`` (activation), and ``options``, the
+      :class:`~pineye.options.ModelOptions` that reproduce the plan's model (the tone as
+      recorded; the QP solver where the result records it, else the default).
+
+    The JSON of each (``to_dict``) is its own fields (:mod:`pineye.records`); ``options``
+    and a Plan's ``doses`` are derived in memory and not written.
+    """
+
+    __slots__ = ()
+
+    @property
+    def options(self):
+        """The :class:`~pineye.options.ModelOptions` of this plan's model (class docstring)."""
+        from ..options import ModelOptions
+
+        solver = getattr(self, "qp_solver", None)
+        return ModelOptions(pulleys=self.pulleys, pathology=self.pathology,
+                            force_law=self.force_law or None, objective=self.objective or None,
+                            paths=self.paths or None, tone=self.tone, alpha=self.alpha,
+                            **({"solver": solver} if solver else {}))
+
+
+@dataclass(frozen=True)
+class Plan(PlanResult):
     """A one-muscle recession plan (:func:`plan`, :func:`pineye.plan_measured`): the eye, the
     pathology that explains its deviation, the recession that corrects it, and what it
     leaves. Clinical units (mm of sclera, PD, deg) as the names say; forces in N, torques in
@@ -141,6 +207,14 @@ class Plan(Record):
     objective: str = ""
     paths: str = ""
     preop_activations: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def doses(self) -> tuple["MuscleDose", ...]:
+        """The plan's one recession as a :class:`MuscleDose` (the family's ``doses``,
+        :class:`PlanResult`; its chord is that of the exact recession)."""
+        return (MuscleDose("patient", self.side, self.muscle, "recession", self.recession_mm,
+                           self.rounded_recession_mm, self.recession_chord_mm, self.cap_mm,
+                           self.exceeds_cap),)
 
 
 @dataclass(frozen=True)
