@@ -26,6 +26,7 @@ from functools import lru_cache
 from importlib import resources
 
 import jax.numpy as jnp
+import numpy as np
 
 from ..datafiles import commented_csv_rows
 from ..errors import InputError
@@ -120,11 +121,19 @@ def perturbed(patient: Patient, parameter: SensitivityParameter, sign: int,
     """The patient with one parameter at ``sign`` (-1 or +1) SD and the others nominal."""
     if not isinstance(kind, str) or kind not in OPERATED:
         raise InputError(f"kind must be 'exo' or 'eso', got {kind!r}")
-    if parameter.name not in PARAMETER_NAMES:
-        raise InputError(f"unknown sensitivity parameter {parameter.name!r}")
-    delta = float(sign) * (parameter.sd * MM if parameter.sd_unit == "mm" else parameter.sd)
-    deltas = jnp.zeros(len(PARAMETER_NAMES)).at[PARAMETER_NAMES.index(parameter.name)].set(delta)
     operated = OPERATED[kind]
     eye = jnp.eye(len(MUSCLES))
-    return perturbed_patient(patient, deltas, eye[MUSCLES.index(operated)],
+    return perturbed_patient(patient, jnp.asarray(one_parameter_deltas(parameter, sign)),
+                             eye[MUSCLES.index(operated)],
                              eye[MUSCLES.index(ANTAGONIST[operated])])
+
+
+def one_parameter_deltas(parameter: SensitivityParameter, sign: int) -> np.ndarray:
+    """The (6,) ``deltas`` of :func:`perturbed_patient` (order ``PARAMETER_NAMES``, SI:
+    fractions and m) with ``parameter`` at ``sign`` SD and the others 0."""
+    if parameter.name not in PARAMETER_NAMES:
+        raise InputError(f"unknown sensitivity parameter {parameter.name!r}")
+    deltas = np.zeros(len(PARAMETER_NAMES))
+    deltas[PARAMETER_NAMES.index(parameter.name)] = float(sign) * (
+        parameter.sd * MM if parameter.sd_unit == "mm" else parameter.sd)
+    return deltas

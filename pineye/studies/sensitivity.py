@@ -48,22 +48,29 @@ import time
 from dataclasses import dataclass, field
 from importlib import resources
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..model import globe
 from ..model.physical import physical_problems
-from ..model.perturbations import (PARAMETER_NAMES, SensitivityParameter, load_parameters,
+from ..model.perturbations import (ANTAGONIST, OPERATED, PARAMETER_NAMES, SensitivityParameter,
+                                   load_parameters, one_parameter_deltas, perturbed_patient,
                                    perturbed as perturbed_by)
+from ..solvers.activation import DEFAULT_ALPHA
 from ..surgery import planning
-from ..surgery.operations import default_caps_mm
+from ..surgery.batch import stack_patients
+from ..surgery.operations import default_caps_mm, recession_cap_mm
+from ..surgery.pathology import DEFAULT_PATHOLOGY, pathological_muscle, ratio_range_for
+from ..surgery.planner import batched_plan_program
+from ..surgery.recession import read_recession_fit
 from ..datafiles import commented_csv_rows
 from ..model.muscle import normalised_fibre_length
 from ..model.patient import INSERTION_TOLERANCE_M, MUSCLES, ORBIT_CLEARANCE_M, SEMI_AXIS_RANGE_M
 from ..units import MM
 from . import prepare_outputs, resolve_eye, resolve_eyes, write_csv
 from .pipeline import planned_recession, with_patient
-from ..errors import PineyeError, InputError
+from ..errors import PineyeError, InputError, Status
 
 DEFAULT_PDS = tuple(float(x) for x in range(15, 41))
 TORNADO_EYE, TORNADO_PD = "-9 D", 25.0
@@ -231,43 +238,24 @@ def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str
     n_designs = 1 + 2 * len(parameters)
     bar = tqdm(total=len(eyes) * n_designs * len(pds), disable=not progress,
                desc="sensitivity", unit="run", leave=False)
-    runs = []
     try:
-        for eye in eyes:
-            pm = planning.resolve_patient(eye.path)
-            nominal = {}
-            for p, sign in _designs(parameters):
-                name = "nominal" if p is None else p.name
-                change = "nominal" if p is None else _change_text(p, sign)
-                act, status = None, "ok"
-                try:
-                    patient = pm.patient if p is None else perturbed(pm.patient, p, sign, kind)
-                    check_patient(patient)
-                    pm_run = with_patient(pm, patient)
-                except ValueError as exc:
-                    status = f"invalid_geometry: {exc}"
-                if status == "ok":
-                    try:
-                        act = planning.healthy_activations(pm_run, tone=tone).activations
-                    except (PineyeError, ValueError) as exc:
-                        status = f"activation_failed: {exc}"
-                for pd in pds:
-                    r = ratio = None
-                    run_status = status
-                    if act is not None:
-                        try:
-                            res = planned_recession(pm_run, act, kind, pd, tone=tone)
-                            r, ratio = res.recession_mm, res.force_ratio
-                        except PineyeError as exc:
-                            run_status = f"no_plan: {exc}"
-                    if p is None and r is not None:
-                        nominal[pd] = r
-                    delta = (r - nominal[pd]) if (r is not None and pd in nominal) else None
-                    runs.append(SensitivityRun(eye.label, eye.refraction_d, name, sign, change,
-                                               pd, r, ratio, delta, run_status))
-                    bar.update(1)
+        designs = [d for eye in eyes for d in _eye_designs(eye, parameters, kind, tone)]
+        planned = _planned_recessions(designs, pds, kind, tone, bar)
     finally:
         bar.close()
+    runs = []
+    for d in designs:  # each eye's nominal design comes first
+        if d.parameter is None:
+            nominal = {}  # PD -> r* (mm) of the eye's nominal runs
+        name = "nominal" if d.parameter is None else d.parameter.name
+        change = "nominal" if d.parameter is None else _change_text(d.parameter, d.sign)
+        for pd in pds:
+            r, ratio, run_status = planned.get((id(d), pd), (None, None, d.status))
+            if d.parameter is None and r is not None:
+                nominal[pd] = r
+            delta = (r - nominal[pd]) if (r is not None and pd in nominal) else None
+            runs.append(SensitivityRun(d.eye.label, d.eye.refraction_d, name, d.sign, change,
+                                       pd, r, ratio, delta, run_status))
 
     by_key = {(r.eye, r.parameter, r.sign, r.pd): r for r in runs}
     labels = [e.label for e in eyes]
@@ -312,6 +300,120 @@ def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str
         files = write_sensitivity(result, out_dir, force=force, table=table)
         result = SensitivityResults(**{**result.__dict__, "files": files})
     return result
+
+
+
+# ----------------------------------------------------------------------------- the runs
+
+#: Lanes of one call of the batched plan program. jit compiles once per input shape (some
+#: 10-20 s for this program on 2 cores), so every call has this shape: a study of any size
+#: is cut into calls of LANES lanes, the last padded by repeating its first lane, and one
+#: compilation serves every study (the tests' small designs and the 1,352-run default
+#: alike). 64 lanes cost as much per lane as 128 or 256 (measured: ~0.4 ms per lane each)
+#: and pad at most 63.
+LANES = 64
+
+#: every design of an eye perturbed in one program; its rows padded to one shape
+_perturbed_designs = jax.jit(jax.vmap(perturbed_patient, in_axes=(None, 0, None, None)))
+_DESIGN_ROWS = 2 * len(PARAMETER_NAMES)
+
+
+@dataclass(eq=False)
+class _Design:
+    """One eye model with one parameter at -1/+1 SD (None: nominal), its checked pytree, its
+    healthy activations (proxsuite) and the status of its runs so far."""
+
+    eye: object
+    parameter: SensitivityParameter | None
+    sign: int
+    pm: object = None  # PatientModel carrying the perturbed pytree
+    activations: object = None
+    status: str = "ok"
+
+
+def _eye_designs(eye, parameters, kind, tone):
+    """The designs of one eye (nominal first, then each parameter at -1 and +1 SD): the
+    perturbed pytrees from one vmapped call of
+    :func:`pineye.model.perturbations.perturbed_patient` (the rules of :func:`perturbed`),
+    checked together (:func:`pineye.model.physical.physical_problems`, the checks of
+    :func:`check_patient`), then each valid one's healthy activations (proxsuite)."""
+    pm = planning.resolve_patient(eye.path)
+    designs = list(_designs(parameters))
+    deltas = np.zeros((max(_DESIGN_ROWS, len(designs) - 1), len(PARAMETER_NAMES)))
+    for k, (p, sign) in enumerate(designs[1:]):
+        deltas[k] = one_parameter_deltas(p, sign)
+    operated = OPERATED[kind]
+    stacked = jax.device_get(_perturbed_designs(
+        pm.patient, deltas, planning.MUSCLE_MASKS[operated],
+        planning.MUSCLE_MASKS[ANTAGONIST[operated]]))
+    patients = [pm.patient] + [jax.tree.map(lambda x, k=k: x[k], stacked)
+                               for k in range(len(designs) - 1)]
+    problems = physical_problems(stack_patients(patients))
+    out = []
+    for (p, sign), patient, problem in zip(designs, patients, problems):
+        d = _Design(eye, p, sign)
+        if problem is not None:
+            d.status = f"invalid_geometry: {problem}"
+        else:
+            d.pm = with_patient(pm, patient)
+            try:
+                d.activations = planning.healthy_activations(d.pm, tone=tone).activations
+            except (PineyeError, ValueError) as exc:
+                d.status = f"activation_failed: {exc}"
+        out.append(d)
+    return out
+
+
+def _planned_recessions(designs, pds, kind, tone, bar) -> dict:
+    """(id(design), PD) -> (r* mm, force ratio, status) of every run of the designs with
+    healthy activations: all of them in one stacked batch through the compiled plan program
+    under vmap (:data:`pineye.surgery.planner.batched_plan_program`, the study's pathology,
+    in calls of ``LANES`` lanes); a lane whose healthy or comitant QP fails its KKT test in
+    JAX, or whose pathology or recession fit did not converge, is run again by the host
+    pipeline (:func:`.pipeline.planned_recession`, proxsuite), which gives its status as a
+    single run would."""
+    muscle = planning.KINDS[kind]
+    carrier = pathological_muscle(DEFAULT_PATHOLOGY, muscle)
+    mask = planning.MUSCLE_MASKS[muscle]
+    carrier_mask = planning.MUSCLE_MASKS[carrier or muscle]
+    sign = 1.0 if kind == "exo" else -1.0
+    targets = {pd: sign * math.atan(pd / 100.0) for pd in pds}
+    planned, host = {}, []
+    runnable = [d for d in designs if d.activations is not None]
+    bar.update(len(pds) * (len(designs) - len(runnable)))
+    groups = {}  # pytree structure -> designs (eyes of other model options stack apart)
+    for d in runnable:
+        groups.setdefault(jax.tree.structure(d.pm.patient), []).append(d)
+    for group in groups.values():
+        stacked = jax.tree.map(np.asarray, stack_patients([d.pm.patient for d in group]))
+        lanes = [(k, pd) for k in range(len(group)) for pd in pds]
+        for start in range(0, len(lanes), LANES):
+            chunk = lanes[start:start + LANES]
+            take = np.array([k for k, _ in chunk] + [chunk[0][0]] * (LANES - len(chunk)))
+            goal = np.array([targets[pd] for _, pd in chunk]
+                            + [targets[chunk[0][1]]] * (LANES - len(chunk)))
+            out = jax.device_get(batched_plan_program(
+                jax.tree.map(lambda x: x[take], stacked), goal, mask, carrier_mask,
+                np.asarray(ratio_range_for(DEFAULT_PATHOLOGY)), float(recession_cap_mm(muscle)),
+                float(DEFAULT_ALPHA), float(tone), np.zeros(2), comitant=carrier is None))
+            fitted = (np.asarray(out.healthy_qp_ok)
+                      & (np.asarray(out.pathology.status) == Status.CONVERGED))
+            if carrier is None:
+                fitted &= np.asarray(out.pathology.aux.qp_ok)
+            for i, (k, pd) in enumerate(chunk):
+                r_mm, why = read_recession_fit(jax.tree.map(lambda x: x[i], out.recession))
+                if fitted[i] and why is None:
+                    planned[id(group[k]), pd] = (r_mm, float(out.force_ratio[i]), "ok")
+                else:
+                    host.append((group[k], pd))
+            bar.update(len(chunk))
+    for d, pd in host:  # the host pipeline decides (proxsuite), as a single run
+        try:
+            res = planned_recession(d.pm, d.activations, kind, pd, tone=tone)
+            planned[id(d), pd] = (res.recession_mm, res.force_ratio, "ok")
+        except PineyeError as exc:
+            planned[id(d), pd] = (None, None, f"no_plan: {exc}")
+    return planned
 
 
 def _with_gradients(tornado, eyes, eye_label, pd, kind, tone):
