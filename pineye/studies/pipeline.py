@@ -2,8 +2,9 @@
 
 ``planned_recession`` runs exactly what :func:`pineye.planning.plan` runs to get r* (the
 jitted module-level steps of :mod:`pineye.planning`: healthy activations -> pathology fit ->
-recession fit) and nothing else (no rounding, no residual simulations), so a study can call
-it a thousand times on perturbed patients at a few ms each, with the results of ``plan``.
+recession fit) and nothing else (no rounding, no residual simulations), with the results of
+``plan``: the reference of the sensitivity study's batched runs, and its fallback for a run
+the compiled program does not answer.
 """
 
 from __future__ import annotations

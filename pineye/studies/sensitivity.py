@@ -34,9 +34,17 @@ the root-sum-square of the half swings: the linearised 1-SD spread if the six pa
 were independent (it is not an envelope; a parameter whose -1 or +1 SD run failed is left
 out and ``n_parameters`` says how many entered).
 
-**Speed.** The steps are the module-level jitted functions of :mod:`pineye.planning`
-(:func:`.pipeline.planned_recession`): the activation QP once per design, then ~2-3 ms per
-pipeline run once compiled.
+**Speed.** The designs of an eye are perturbed in one vmapped program and checked together;
+each valid design's healthy activation QP is solved once by proxsuite (its failure is the
+design's status). Then every run (designs x deviations, all eyes) goes through one compiled
+program under ``vmap``, the plan program of :data:`pineye.surgery.planner.batched_plan_program`
+(activations, pathology fit and recession in one XLA program, the QPs solved in JAX), in
+calls of ``LANES`` lanes: a fixed shape, so one compilation serves a study of any size. A
+run the program does not answer (a QP failing its KKT test in JAX, a fit that did not
+converge) is run again by the host pipeline (:func:`.pipeline.planned_recession`,
+proxsuite), whose r* and status are those of a single run; the two paths agree to ~1e-8 mm
+on every r* of the default design. Once compiled the 1,352 runs take under a second
+(``pineye bench``); run one by one they took about 15 s.
 """
 
 from __future__ import annotations
