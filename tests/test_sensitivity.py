@@ -76,13 +76,13 @@ def test_batched_study_gives_the_per_run_pipeline_numbers(exo_study):
 def test_another_size_and_kind_reuse_the_compiled_program(exo_study, caplog):
     """An eso study of 3 runs after the exo study of 10: the calls have one shape, so the
     program is not compiled again (JAX's compile log and the jit cache say so)."""
-    before = sensitivity.batched_plan_program._cache_size()
+    before = sensitivity.batched_plan_recession._cache_size()
     caplog.set_level(logging.WARNING)
     with jax.log_compiles():
         eso = _study("eso", (25.0,), ("tendon_slack",))
     compiled = [r.getMessage() for r in caplog.records
-                if "batched_plan_program" in r.getMessage()]
-    assert compiled == [] and sensitivity.batched_plan_program._cache_size() == before
+                if "batched_plan_recession" in r.getMessage()]
+    assert compiled == [] and sensitivity.batched_plan_recession._cache_size() == before
     assert eso.n_runs == 3 and eso.n_failed == 0
     assert all(r.recession_mm > 0 for r in eso.runs)  # an MR recession for esotropia
     _assert_same(eso, _per_run(eso, "eso"))
@@ -91,7 +91,7 @@ def test_another_size_and_kind_reuse_the_compiled_program(exo_study, caplog):
 def test_lanes_the_program_does_not_answer_go_to_the_host_pipeline(exo_study, monkeypatch):
     """A lane whose healthy QP fails its KKT test in JAX and a lane whose recession fit
     stopped are run again by the host pipeline, with its numbers and status."""
-    real = sensitivity.batched_plan_program
+    real = sensitivity.batched_plan_recession
     lanes = []
 
     def failing(*args, **kw):
@@ -104,7 +104,7 @@ def test_lanes_the_program_does_not_answer_go_to_the_host_pipeline(exo_study, mo
         return out._replace(healthy_qp_ok=ok,
                             recession=out.recession._replace(status=status))
 
-    monkeypatch.setattr(sensitivity, "batched_plan_program", failing)
+    monkeypatch.setattr(sensitivity, "batched_plan_recession", failing)
     result = _study("exo", (20.0, 30.0), ("lr_insertion_ap", "antagonist_f_max"))
     assert lanes == [1]
     for got, want in zip(result.runs, exo_study.runs, strict=True):

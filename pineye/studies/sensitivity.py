@@ -37,8 +37,9 @@ out and ``n_parameters`` says how many entered).
 **Speed.** The designs of an eye are perturbed in one vmapped program and checked together;
 each valid design's healthy activation QP is solved once by proxsuite (its failure is the
 design's status). Then every run (designs x deviations, all eyes) goes through one compiled
-program under ``vmap``, the plan program of :data:`pineye.surgery.planner.batched_plan_program`
-(activations, pathology fit and recession in one XLA program, the QPs solved in JAX), in
+program under ``vmap``, the plan program's steps up to r*
+(:data:`pineye.surgery.planner.batched_plan_recession`: activations, pathology fit and
+recession in one XLA program, the QPs solved in JAX, without the plan's what-ifs), in
 calls of ``LANES`` lanes: a fixed shape, so one compilation serves a study of any size. A
 run the program does not answer (a QP failing its KKT test in JAX, a fit that did not
 converge) is run again by the host pipeline (:func:`.pipeline.planned_recession`,
@@ -68,9 +69,9 @@ from ..model.perturbations import (ANTAGONIST, OPERATED, PARAMETER_NAMES, Sensit
 from ..solvers.activation import DEFAULT_ALPHA
 from ..surgery import planning
 from ..surgery.batch import stack_patients
-from ..surgery.operations import default_caps_mm, recession_cap_mm
+from ..surgery.operations import default_caps_mm
 from ..surgery.pathology import DEFAULT_PATHOLOGY, pathological_muscle, ratio_range_for
-from ..surgery.planner import batched_plan_program
+from ..surgery.planner import batched_plan_recession
 from ..surgery.recession import read_recession_fit
 from ..datafiles import commented_csv_rows
 from ..model.muscle import normalised_fibre_length
@@ -375,8 +376,8 @@ def _eye_designs(eye, parameters, kind, tone):
 def _planned_recessions(designs, pds, kind, tone, bar) -> dict:
     """(id(design), PD) -> (r* mm, force ratio, status) of every run of the designs with
     healthy activations: all of them in one stacked batch through the compiled plan program
-    under vmap (:data:`pineye.surgery.planner.batched_plan_program`, the study's pathology,
-    in calls of ``LANES`` lanes); a lane whose healthy or comitant QP fails its KKT test in
+    under vmap (:data:`pineye.surgery.planner.batched_plan_recession`: the plan's steps up
+    to r*, the study's pathology, in calls of ``LANES`` lanes); a lane whose healthy or comitant QP fails its KKT test in
     JAX, or whose pathology or recession fit did not converge, is run again by the host
     pipeline (:func:`.pipeline.planned_recession`, proxsuite), which gives its status as a
     single run would."""
@@ -400,10 +401,10 @@ def _planned_recessions(designs, pds, kind, tone, bar) -> dict:
             take = np.array([k for k, _ in chunk] + [chunk[0][0]] * (LANES - len(chunk)))
             goal = np.array([targets[pd] for _, pd in chunk]
                             + [targets[chunk[0][1]]] * (LANES - len(chunk)))
-            out = jax.device_get(batched_plan_program(
+            out = jax.device_get(batched_plan_recession(
                 jax.tree.map(lambda x: x[take], stacked), goal, mask, carrier_mask,
-                np.asarray(ratio_range_for(DEFAULT_PATHOLOGY)), float(recession_cap_mm(muscle)),
-                float(DEFAULT_ALPHA), float(tone), np.zeros(2), comitant=carrier is None))
+                np.asarray(ratio_range_for(DEFAULT_PATHOLOGY)), float(DEFAULT_ALPHA),
+                float(tone), comitant=carrier is None))
             fitted = (np.asarray(out.healthy_qp_ok)
                       & (np.asarray(out.pathology.status) == Status.CONVERGED))
             if carrier is None:

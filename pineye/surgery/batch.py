@@ -325,25 +325,24 @@ def plan_batch(patients: Patient, deviations_pd, kind: str = "exo", *,
 
 def _plan_batch_program(patients, dev, kind, muscle, alpha, tone, t_start):
     """:func:`plan_batch` by the compiled planner under vmap
-    (:data:`pineye.surgery.planner.batched_plan_program`: one program for the batch, the
-    overacting pathology, the muscle's shipped cap), or None when a healthy QP fails its
-    KKT test in JAX (the caller then runs the step-by-step pipeline, whose proxsuite
-    fallback solves it)."""
-    from .operations import recession_cap_mm
+    (:data:`pineye.surgery.planner.batched_plan_recession`: one program for the batch, the
+    overacting pathology, with the one what-if the batch reads, the equilibrium after r*),
+    or None when a healthy QP fails its KKT test in JAX (the caller then runs the
+    step-by-step pipeline, whose proxsuite fallback solves it)."""
     from .pathology import FORCE_RATIO_RANGE
-    from .planner import batched_plan_program
+    from .planner import batched_plan_recession
 
     mask = np.asarray(muscle_mask(muscle))
     sign = 1.0 if kind == "exo" else -1.0
     targets = jnp.asarray(sign * np.arctan(dev / 100.0))
-    out = jax.device_get(batched_plan_program(
-        patients, targets, mask, mask, np.asarray(FORCE_RATIO_RANGE),
-        float(recession_cap_mm(muscle)), alpha, float(tone), np.zeros(2), comitant=False))
+    out = jax.device_get(batched_plan_recession(
+        patients, targets, mask, mask, np.asarray(FORCE_RATIO_RANGE), alpha, float(tone),
+        comitant=False, check=True))
     if not np.all(out.healthy_qp_ok):
         return None
     t1 = time.perf_counter()
-    angles = np.asarray(out.angles_rad)[:, 0, :]
-    eq_ok = (np.asarray(out.equilibria.converged)[:, 0] & np.asarray(out.equilibria.stable)[:, 0]
+    angles = np.asarray(out.check_angles_rad)
+    eq_ok = (np.asarray(out.check.converged) & np.asarray(out.check.stable)
              & np.all(np.isfinite(angles), axis=1))
     with np.errstate(invalid="ignore"):
         residual_pd = pd_from_rad(angles[:, 0])

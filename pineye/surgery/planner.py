@@ -25,7 +25,10 @@ argument is whether the pathology is comitant (it chooses which fit is traced; o
 and paretic differ only in data: the carrier's mask and range); the patient, the
 deviation, the masks, the cap, alpha and tone are data, so one compilation per kind serves
 every plan, and ``jax.vmap(plan_program, ...)`` (:data:`batched_plan_program`) serves a
-batch of patients.
+batch of patients. Steps 1-3 are one function, :func:`plan_recession` (the plan program
+adds step 4 to it); vmapped (:data:`batched_plan_recession`, with at most the equilibrium
+after r*) it serves the virtual cohorts and the sensitivity study, which read no other
+what-if.
 
 A plan whose healthy or comitant QP fails its KKT test in JAX is re-planned by the host
 pipeline with proxsuite (the reference solver); the tests compare the two on every
@@ -78,14 +81,32 @@ def on_grid_array(value_mm, cap_mm):
     return jnp.minimum(jnp.floor(value_mm / GRID_MM + 0.5 + 1e-12) * GRID_MM, top)
 
 
-def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, alpha, tone,
-                 extra_m, comitant: bool) -> PlanProgramResult:
-    """One plan (module docstring), pure JAX. ``target_rad``: the measured horizontal
-    deviation (rad, + = exo); ``mask``: one-hot (6,) of the operated muscle;
-    ``carrier_mask``: one-hot of the muscle carrying the force ratio (ignored for
-    comitant); ``ratio_range``: (2,) its bounds; ``cap_mm``: the recession cap (mm);
-    ``comitant`` (static): the comitant pathology (True) or a force ratio of the carrier
-    (False: overacting or paretic, which differ only in carrier and range)."""
+class RecessionProgramResult(NamedTuple):
+    """Steps 1-3 of a plan (:func:`plan_recession`; arrays, SI; leading batch axis under
+    vmap): the fields of :class:`PlanProgramResult` of the same names, and ``check`` /
+    ``check_angles_rad``, the equilibrium after r* and its (horizontal, vertical,
+    torsion) angles (rad, clinical signs), or None when not asked for."""
+
+    healthy_activations: jax.Array
+    healthy_residual_torque_nm: jax.Array
+    healthy_kkt: jax.Array
+    healthy_qp_ok: jax.Array
+    pathology: SolverResult
+    patient_activations: jax.Array
+    unoperated_activations: jax.Array
+    force_ratio: jax.Array
+    pathology_mask: jax.Array  # (6,) one-hot of the muscle carrying force_ratio
+    recession: SolverResult
+    recession_chord_m: jax.Array
+    check: SolverResult | None = None
+    check_angles_rad: jax.Array | None = None
+
+
+def plan_recession(patient, target_rad, mask, carrier_mask, ratio_range, alpha, tone,
+                   comitant: bool, check: bool = False) -> RecessionProgramResult:
+    """Steps 1-3 of :func:`plan_program` (the healthy activations, the pathology, r* and its
+    chord), the same operations; ``check`` (static): also the equilibrium after r* (the
+    first of the plan's what-ifs). Arguments as :func:`plan_program`'s."""
     A, b, healthy, qp_ok, kkt = gaze_activations(patient, alpha, tone)
     if comitant:
         fit = fit_comitant(patient, alpha, tone, target_rad, own_position_command=healthy)
@@ -98,22 +119,44 @@ def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, a
         unoperated = healthy
     sick = with_force_ratio(patient, pmask, ratio)
     rec = fit_recession(sick, acts, mask)
-    r_m = rec.value
-    r_mm = r_m * 1e3
+    eq = angles = None
+    if check:
+        eqs, angles = simulate_recession_angles(patient, acts[None], mask, ratio,
+                                                rec.value[None], pmask)
+        eq, angles = jax.tree.map(lambda x: x[0], eqs), angles[0]
+    return RecessionProgramResult(healthy, A @ healthy + b, kkt, qp_ok, fit, acts, unoperated,
+                                  ratio, jnp.asarray(pmask, dtype=float), rec,
+                                  recession_chord(patient, mask, rec.value), eq, angles)
+
+
+def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, alpha, tone,
+                 extra_m, comitant: bool) -> PlanProgramResult:
+    """One plan (module docstring), pure JAX. ``target_rad``: the measured horizontal
+    deviation (rad, + = exo); ``mask``: one-hot (6,) of the operated muscle;
+    ``carrier_mask``: one-hot of the muscle carrying the force ratio (ignored for
+    comitant); ``ratio_range``: (2,) its bounds; ``cap_mm``: the recession cap (mm);
+    ``comitant`` (static): the comitant pathology (True) or a force ratio of the carrier
+    (False: overacting or paretic, which differ only in carrier and range)."""
+    core = plan_recession(patient, target_rad, mask, carrier_mask, ratio_range, alpha, tone,
+                          comitant)
+    r_mm = core.recession.value * 1e3
     exceeds = r_mm > cap_mm
     simulated = jnp.concatenate([jnp.stack([r_mm, on_grid_array(r_mm, cap_mm),
                                             jnp.where(exceeds, cap_mm, r_mm)]) * MM,
                                  jnp.asarray(extra_m, dtype=float)])
     # one vmapped equilibrium per (command, recession): the plan's under the aligned
     # command, then the unoperated eye under its own
-    commands = jnp.concatenate([jnp.broadcast_to(acts, (simulated.shape[0], 6)),
-                                unoperated[None, :]])
-    eqs, angles = simulate_recession_angles(patient, commands, mask, ratio,
-                                            jnp.concatenate([simulated, jnp.zeros(1)]), pmask)
-    return PlanProgramResult(healthy, A @ healthy + b, kkt, qp_ok, fit, acts, unoperated,
-                             ratio, rec,
-                             recession_chord(patient, mask, r_m), simulated, exceeds, eqs,
-                             angles)
+    commands = jnp.concatenate([jnp.broadcast_to(core.patient_activations,
+                                                 (simulated.shape[0], 6)),
+                                core.unoperated_activations[None, :]])
+    eqs, angles = simulate_recession_angles(patient, commands, mask, core.force_ratio,
+                                            jnp.concatenate([simulated, jnp.zeros(1)]),
+                                            core.pathology_mask)
+    return PlanProgramResult(core.healthy_activations, core.healthy_residual_torque_nm,
+                             core.healthy_kkt, core.healthy_qp_ok, core.pathology,
+                             core.patient_activations, core.unoperated_activations,
+                             core.force_ratio, core.recession, core.recession_chord_m,
+                             simulated, exceeds, eqs, angles)
 
 
 #: The compiled planner (static: whether the pathology is comitant).
@@ -130,3 +173,15 @@ def batched_plan_program(patients, targets_rad, mask, carrier_mask, ratio_range,
     one = partial(plan_program, comitant=comitant)
     return jax.vmap(one, in_axes=(0, 0, None, None, None, None, None, None, None))(
         patients, targets_rad, mask, carrier_mask, ratio_range, cap_mm, alpha, tone, extra_m)
+
+
+@partial(jax.jit, static_argnames=("comitant", "check"))
+def batched_plan_recession(patients, targets_rad, mask, carrier_mask, ratio_range, alpha,
+                           tone, comitant: bool, check: bool = False) -> RecessionProgramResult:
+    """:func:`plan_recession` over a stacked batch (one compiled, vmapped program): what the
+    batch and the sensitivity study read of a plan, without the plan's other what-ifs (the
+    rounded and capped recessions, the unoperated eye): the same r* and force ratios as
+    :data:`batched_plan_program`, in less time and a smaller program to compile."""
+    one = partial(plan_recession, comitant=comitant, check=check)
+    return jax.vmap(one, in_axes=(0, 0, None, None, None, None, None))(
+        patients, targets_rad, mask, carrier_mask, ratio_range, alpha, tone)
