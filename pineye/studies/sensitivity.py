@@ -311,7 +311,6 @@ def run_sensitivity_study(out_dir=None, *, pds=DEFAULT_PDS, eyes=None, kind: str
     return result
 
 
-
 # ----------------------------------------------------------------------------- the runs
 
 #: Lanes of one call of the batched plan program. jit compiles once per input shape (some
