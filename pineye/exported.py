@@ -27,7 +27,8 @@ from functools import lru_cache
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
+
+from .arrays import device_array
 
 #: where exported programs are kept (None: off; plain jit)
 _DIRECTORY: list[Path | None] = [None]
@@ -82,7 +83,7 @@ class Program:
         if any(isinstance(x, jax.core.Tracer) for x in leaves):  # inside jit / vmap / grad
             return self.jitted(*args, **static)
         try:
-            leaves = [jnp.asarray(x) for x in leaves]
+            leaves = [device_array(x, dtype=None) for x in leaves]  # no program per leaf
             key = self._key(in_tree, leaves, static)
             entry = self._loaded.get(key) or self._load(folder, key) \
                 or self._export(folder, key, in_tree, leaves, static)

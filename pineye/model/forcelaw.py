@@ -35,6 +35,9 @@ from importlib import resources
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from ..arrays import device_array
 
 from ..errors import InputError
 
@@ -76,19 +79,19 @@ def make_force_law(name: str, reference_fibre_length,
     straight paths and on wrapped paths (default: the straight ones)."""
     check_force_law(name)
     p = lti_parameters()
-    ref = jnp.asarray(reference_fibre_length, dtype=float)
-    wrapped = ref if wrapped_reference_fibre_length is None else jnp.asarray(
-        wrapped_reference_fibre_length, dtype=float)
-    return ForceLaw(jnp.asarray(1.0 if name == "lti" else 0.0), ref,
-                    jnp.full(ref.shape, float(p["stiffness_n_per_m"])),
-                    jnp.asarray(float(p["clamp_width_n"])), wrapped)
+    ref = device_array(reference_fibre_length)
+    wrapped = ref if wrapped_reference_fibre_length is None else device_array(
+        wrapped_reference_fibre_length)
+    return ForceLaw(device_array(1.0 if name == "lti" else 0.0), ref,
+                    device_array(np.full(ref.shape, float(p["stiffness_n_per_m"]))),
+                    device_array(float(p["clamp_width_n"])), wrapped)
 
 
 def with_force_law(patient, name: str):
     """The patient with its force law switched to ``name`` (same pytree structure)."""
     check_force_law(name)
     return patient.replace(law=dataclasses.replace(
-        patient.law, lti_weight=jnp.asarray(1.0 if name == "lti" else 0.0)))
+        patient.law, lti_weight=device_array(1.0 if name == "lti" else 0.0)))
 
 
 def force_law_name(patient) -> str:

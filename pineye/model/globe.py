@@ -29,11 +29,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..arrays import device_array
+
 # Gauss-Legendre nodes on [0, 1] for the arc-length integral: the integrand |c'| is smooth
 # and, for any physiological globe (axis ratio < 1.5), 24 nodes give round-off accuracy.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
-_GL_X = jnp.asarray(0.5 * (_GL_X + 1.0))
-_GL_W = jnp.asarray(0.5 * _GL_W)
+_GL_X = device_array(0.5 * (_GL_X + 1.0))
+_GL_W = device_array(0.5 * _GL_W)
 
 # Newton iterations for the arc-length inverse: quadratic convergence from the spherical
 # guess phi = s / |p|; six iterations reach round-off for recessions up to a quarter turn.
@@ -50,23 +52,36 @@ def _abs(q, centre):
     return q if centre is None else q + centre
 
 
+def namespace(*arrays):
+    """The array module for these arguments: numpy when none is a JAX array (a host check of
+    a patient file, a generated variant: each operation stays in numpy instead of dispatching
+    one small XLA program per operation, which a fresh process would compile or read from
+    its cache one by one), jax.numpy otherwise (a pytree's leaves, a tracer under jit)."""
+    return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
+
+
 def surface_ratio(semi_axes, p, centre=None):
     """rho(p) = sqrt(sum ((p_i - c_i)/a_i)^2): 1 on the sclera, > 1 outside (dimensionless)."""
-    return jnp.sqrt(jnp.sum((_rel(p, centre) / semi_axes) ** 2, axis=-1))
+    xp = namespace(semi_axes, p, centre)
+    return xp.sqrt(xp.sum((_rel(xp.asarray(p), centre) / xp.asarray(semi_axes)) ** 2, axis=-1))
 
 
 def project_radially(semi_axes, p, centre=None):
     """The point of the sclera on the ray from the geometric centre through p."""
-    q = _rel(p, centre)
-    return _abs(q / surface_ratio(semi_axes, q)[..., None], centre)
+    xp = namespace(semi_axes, p, centre)
+    q = _rel(xp.asarray(p), centre)
+    with np.errstate(divide="ignore", invalid="ignore"):  # p at c: NaN, as in JAX
+        return _abs(q / surface_ratio(semi_axes, q)[..., None], centre)
 
 
 def radial_distance_to_surface(semi_axes, p, centre=None):
     """Signed distance (m) from the sclera to p along the ray from the geometric centre
     (> 0 outside)."""
-    q = _rel(p, centre)
+    xp = namespace(semi_axes, p, centre)
+    q = _rel(xp.asarray(p), centre)
     rho = surface_ratio(semi_axes, q)
-    return jnp.linalg.norm(q, axis=-1) * (1.0 - 1.0 / rho)
+    with np.errstate(divide="ignore", invalid="ignore"):  # p at c: NaN, as in JAX
+        return xp.linalg.norm(q, axis=-1) * (1.0 - 1.0 / rho)
 
 
 def outward_normal(semi_axes, p, centre=None):
@@ -127,8 +142,8 @@ def angle_for_arc(semi_axes, u, v, arc_m, radius_m):
 # Nodes for the arc between two neighbouring angles of :func:`angles_for_arcs` (a few
 # hundredths of a rad: 8 nodes integrate the smooth speed to round-off).
 _GL8_X, _GL8_W = np.polynomial.legendre.leggauss(8)
-_GL8_X = jnp.asarray(0.5 * (_GL8_X + 1.0))
-_GL8_W = jnp.asarray(0.5 * _GL8_W)
+_GL8_X = device_array(0.5 * (_GL8_X + 1.0))
+_GL8_W = device_array(0.5 * _GL8_W)
 _PATH_NEWTON_STEPS = 2
 
 

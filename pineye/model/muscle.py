@@ -32,6 +32,7 @@ import numpy as np
 
 from ..datafiles import bundled_text, commented_csv_rows
 from ..errors import InputError
+from ..arrays import device_array
 
 # The dense table (every 0.005 l_opt, tabulated from OpenSim 4.6's Millard 2012 curves; its
 # header gives the provenance): the sparse 11-knot table is off by up to 2.5 % (f_A) and
@@ -163,8 +164,9 @@ def hermite_curve(x, y, clamp_start: bool, clamp_end: bool) -> HermiteCurve:
     if clamp_end:
         m[-1] = 0.0
     cells, origin, scale = lookup_cells(x)
-    return HermiteCurve(jnp.asarray(x), jnp.asarray(y), jnp.asarray(m), jnp.asarray(cells),
-                        jnp.asarray(origin), jnp.asarray(scale))
+    return HermiteCurve(device_array(x), device_array(y), device_array(m),
+                        device_array(cells, dtype=np.asarray(cells).dtype),
+                        device_array(origin), device_array(scale))
 
 
 def load_curves(path: str | Path | None = None) -> ForceLengthCurves:

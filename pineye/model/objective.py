@@ -53,6 +53,7 @@ import jax
 import jax.numpy as jnp
 
 from ..errors import InputError
+from ..arrays import device_array
 from .rotations import log_so3
 
 from ..choices import OBJECTIVES  # noqa: E402  ("activation", "recruitment")
@@ -83,8 +84,8 @@ def check_objective(name) -> str:
 
 def make_objective(name: str = DEFAULT_OBJECTIVE) -> ActivationObjective:
     check_objective(name)
-    return ActivationObjective(jnp.asarray(1.0 if name == "recruitment" else 0.0),
-                               jnp.asarray(RECRUITMENT_RANGE_RAD))
+    return ActivationObjective(device_array(1.0 if name == "recruitment" else 0.0),
+                               device_array(RECRUITMENT_RANGE_RAD))
 
 
 def with_objective(patient, name: str):

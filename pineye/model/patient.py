@@ -39,6 +39,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import globe
+from ..arrays import device_array
 from .forcelaw import DEFAULT_FORCE_LAW, ForceLaw, make_force_law
 from .objective import ActivationObjective, make_objective
 from .. import exported
@@ -469,34 +470,34 @@ def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthC
     coupling = np.zeros((6, 6))
     for i, m in enumerate(spec.muscles):
         coupling[i, MUSCLES.index(m.pulley_follows)] = m.pulley_gain
-    origin = jnp.asarray([frame_point(f"{m}_origin") for m in MUSCLES])
-    pulley = jnp.asarray([frame_point(f"{m}_pulley") for m in MUSCLES])
-    insertion = jnp.asarray([frame_point(f"{m}_insertion") for m in MUSCLES])
-    l_opt = jnp.asarray([m.optimal_fibre_length_m for m in spec.muscles])
-    slack = jnp.asarray([m.tendon_slack_length_m for m in spec.muscles])
+    origin = device_array([frame_point(f"{m}_origin") for m in MUSCLES])
+    pulley = device_array([frame_point(f"{m}_pulley") for m in MUSCLES])
+    insertion = device_array([frame_point(f"{m}_insertion") for m in MUSCLES])
+    l_opt = np.array([m.optimal_fibre_length_m for m in spec.muscles], dtype=float)
+    slack = np.array([m.tendon_slack_length_m for m in spec.muscles], dtype=float)
     patient = Patient(
-        semi_axes=jnp.asarray(spec.semi_axes_m, dtype=float),
-        globe_centre=jnp.asarray(spec.globe_centre_m, dtype=float),
+        semi_axes=device_array(spec.semi_axes_m),
+        globe_centre=device_array(spec.globe_centre_m),
         origin=origin,
         pulley=pulley,
         insertion=insertion,
-        anchor_offset=jnp.zeros((6, 3)),
-        held_arc=jnp.zeros(6),
-        f_max=jnp.asarray([m.f_max_n for m in spec.muscles]),
-        optimal_fibre_length=l_opt,
-        tendon_slack_length=slack,
-        pulley_coupling=jnp.asarray(coupling),
-        passive_scale=jnp.asarray(spec.passive_scale, dtype=float),
-        orbital_k_linear=jnp.asarray(spec.orbital_k_linear, dtype=float),
-        orbital_k_cubic=jnp.asarray(spec.orbital_k_cubic, dtype=float),
-        side=jnp.asarray(1.0 if spec.side == "right" else -1.0),
+        anchor_offset=device_array(np.zeros((6, 3))),
+        held_arc=device_array(np.zeros(6)),
+        f_max=device_array([m.f_max_n for m in spec.muscles]),
+        optimal_fibre_length=device_array(l_opt),
+        tendon_slack_length=device_array(slack),
+        pulley_coupling=device_array(coupling),
+        passive_scale=device_array(spec.passive_scale),
+        orbital_k_linear=device_array(spec.orbital_k_linear),
+        orbital_k_cubic=device_array(spec.orbital_k_cubic),
+        side=device_array(1.0 if spec.side == "right" else -1.0),
         curves=curves,
-        law=make_force_law(force_law, jnp.zeros(6)),  # its reference lengths follow
+        law=make_force_law(force_law, device_array(np.zeros(6))),  # its reference lengths follow
         objective=make_objective(),
         paths=check_paths(paths),
     )
-    straight, wrapped = (normalised_fibre_length(_primary_lengths(patient, paths=k), slack, l_opt)
-                         for k in ("straight", "wrapped"))
+    straight, wrapped = (normalised_fibre_length(np.asarray(_primary_lengths(patient, paths=k)),
+                                                 slack, l_opt) for k in ("straight", "wrapped"))
     return patient.replace(law=make_force_law(force_law, straight, wrapped))
 
 

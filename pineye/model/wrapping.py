@@ -73,6 +73,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .globe import plane_section, surface_ratio
+from ..arrays import device_array
 
 # The geodesic's shape functions (K, module docstring): the moment arm converges
 # spectrally, ~1e-10 relative at K = 6 (collocation) against geodesic shooting.
@@ -95,7 +96,7 @@ def _shape_table(t):
             kind=np.polynomial.Polynomial)
         s = np.polynomial.Polynomial([0.0, 1.0, -1.0]) * legendre
         rows.append([s(t), s.deriv(1)(t), s.deriv(2)(t)])
-    return tuple(jnp.asarray(np.array([r[j] for r in rows]).T) for j in range(3))
+    return tuple(device_array(np.array([r[j] for r in rows]).T) for j in range(3))
 
 
 # Gauss-Legendre nodes on [0, 1]: 24 for the curve's length (a smooth integrand over at most
@@ -105,7 +106,7 @@ _ARC_SHAPE = _shape_table(_ARC_T)
 _COL_T, _ = _legendre_nodes(_SHAPES)
 _COL_SHAPE = _shape_table(_COL_T)
 _END_SHAPE = _shape_table(np.array([1.0]))
-_ARC_T, _ARC_W, _COL_T = (jnp.asarray(x) for x in (_ARC_T, _ARC_W, _COL_T))
+_ARC_T, _ARC_W, _COL_T = (device_array(x) for x in (_ARC_T, _ARC_W, _COL_T))
 
 
 class WrappedPath(NamedTuple):

@@ -56,6 +56,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..arrays import device_array
 from ..errors import InputError, NoSolutionError, Status
 from ..model.patient import Patient
 from ..model.innervation import (DEFAULT_COMMAND_RULE, POSITION_MAX_ITERATIONS,
@@ -122,8 +123,8 @@ def listing_rotation(abduction_rad: float, elevation_rad: float, side: float = 1
     side = number(side, "side (+1 right, -1 left)")
     if side not in (1.0, -1.0):
         raise InputError(f"side must be +1 (right eye) or -1 (left eye), got {side:g}")
-    return np.asarray(_jit_listing(jnp.asarray(abduction_rad), jnp.asarray(elevation_rad),
-                                   jnp.asarray(side)))
+    return np.asarray(_jit_listing(device_array(abduction_rad), device_array(elevation_rad),
+                                   device_array(side)))
 
 
 def listing_rotation_to(gaze):
@@ -195,9 +196,10 @@ def _eye_gaze_angles_one_by_one(targets, activations, patient):
     s = float(patient.side)
     eyes, tgts, oks = [], [], []
     for R, a in zip(targets, activations):
-        eq, angles = equilibrium_deviation(jnp.asarray(a), patient, jnp.asarray(R))
+        eq, angles = equilibrium_deviation(device_array(a), patient, device_array(R))
         eyes.append(np.asarray(angles))
-        tgts.append(np.array([s, 1.0, s]) * np.asarray(_fick(jnp.asarray(R))))
+        tgts.append(np.array([s, 1.0, s]) * np.asarray(_fick(device_array(R))))
+        eq = jax.device_get(eq)  # the status read on the host: no program per comparison
         oks.append(bool(eq.converged) and bool(eq.stable))
     return np.stack(eyes), np.stack(tgts), np.array(oks)
 
@@ -269,7 +271,7 @@ def innervation(healthy: Patient, abduction_deg, elevation_deg, *, alpha: float,
                         for h, v in zip(abd, ele)])
     acts, res = [], []
     for R in targets:
-        r = activations_holding_gaze(jnp.asarray(R), healthy, alpha=alpha, tone=tone,
+        r = activations_holding_gaze(device_array(R), healthy, alpha=alpha, tone=tone,
                                      solver=solver)
         acts.append(r.activations)
         res.append(r.residual_torque_nm)
@@ -407,7 +409,7 @@ def version_angles(positions, eyes, cache: InnervationCache) -> VersionAngles:
         eye, targets, res = eye_in_version(e, h, v, cache)
         residual = max(residual, res)
         s = float(e.healthy.side)
-        target = np.stack([np.array([s, 1.0, s]) * np.asarray(_fick(jnp.asarray(R)))
+        target = np.stack([np.array([s, 1.0, s]) * np.asarray(_fick(device_array(R)))
                            for R in targets])
         d = eye - target
         per_eye[e.role] = d

@@ -16,7 +16,9 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-import jax.numpy as jnp
+import numpy as np
+
+from ..arrays import device_array
 
 from ..datafiles import bundled_rows
 from ..errors import InputError
@@ -56,8 +58,8 @@ def operated_patient(patient: Patient, operations) -> Patient:
             raise InputError(f"unknown operation {op.action!r} (recession or resection)")
         if op.muscle not in MUSCLES:
             raise InputError(f"unknown muscle {op.muscle!r}; muscles are {', '.join(MUSCLES)}")
-        mask = jnp.eye(6)[MUSCLES.index(op.muscle)]
-        amount = jnp.asarray(float(op.amount_mm) * MM)
+        mask = device_array(np.eye(6)[MUSCLES.index(op.muscle)])
+        amount = device_array(float(op.amount_mm) * MM)
         kernel = jit_recessed if op.action == "recession" else jit_resected
         patient = kernel(patient, mask, amount)
     return patient
