@@ -6,6 +6,19 @@ import os
 os.environ.setdefault("MPLBACKEND", "Agg")
 # The CLI keeps a persistent compilation cache in ~/.cache; tests must not write there.
 os.environ["PINEYE_NO_COMPILE_CACHE"] = "1"
+# One compilation cache for the whole run instead, in a temporary directory made by the
+# first pytest process and inherited by everything it starts: the workers of a parallel run
+# (pytest -n), the notebook kernels and the command-line subprocesses. A program one of
+# them compiled (the plan program: tens of seconds on a small machine) is then read by the
+# others, not compiled again. JAX reads these variables when it is imported; only programs
+# whose compilation took longer than the threshold are written.
+if "PINEYE_TEST_COMPILE_CACHE" not in os.environ:
+    import tempfile
+
+    os.environ["PINEYE_TEST_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="pineye-test-jax-")
+    os.environ["PINEYE_TEST_COMPILE_CACHE_OWNER"] = str(os.getpid())
+os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["PINEYE_TEST_COMPILE_CACHE"]
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 from hypothesis import settings  # noqa: E402
 
@@ -23,6 +36,14 @@ import pineye.model  # noqa: E402,F401  (switches JAX to float64 before any arra
 from pineye.solvers.activation import activations_holding_gaze  # noqa: E402
 from pineye.model.patient import load_patient  # noqa: E402
 from pineye.model.rotations import exp_so3  # noqa: E402
+
+
+def pytest_unconfigure(config):
+    # the process that made the run's compilation cache removes it
+    if os.environ.get("PINEYE_TEST_COMPILE_CACHE_OWNER") == str(os.getpid()):
+        import shutil
+
+        shutil.rmtree(os.environ["PINEYE_TEST_COMPILE_CACHE"], ignore_errors=True)
 
 
 def pytest_configure(config):

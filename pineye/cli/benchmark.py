@@ -12,6 +12,9 @@ Measures, on this machine, in one run:
   is available, else "n/a (not available)";
 - the gradient-free baseline (:mod:`pineye.surgery.baseline`) against the gradient pipeline: wall
   times, work, and agreement of the plans;
+- fresh command-line processes (``python -m pineye``): ``--help``, ``plan --help``, ``plan``
+  on an empty and on a filled compilation cache, and ``serve`` until its ``/healthz`` says
+  warm (twice on that cache: the first start compiles the page's other procedures);
 - peak memory (ru_maxrss of this process and of the cold-start process; tracemalloc peak of
   the Python heap during one batch).
 
@@ -57,6 +60,7 @@ TARGETS = {  # the targets on a 2-core machine
     "sensitivity_s": 3.0,
     "uncertainty_s": 0.3,  # 1,000 draws x the default window's options
     "memory_mb": 1024.0,  # peak RSS of the benchmark process
+    "serve_ready_s": 5.0,  # fresh `pineye serve` answering warm, compilation cache filled
 }
 # Fresh processes of the command line (python -m pineye ...): what a user waits for.
 CLI_COMMANDS = {
@@ -226,7 +230,48 @@ def measure_cli(cache_dir: str) -> dict:
     out["plan_first_s"], out["plan_first_compile_log"] = wall, parse_compile_log(err)
     wall, err = once(CLI_COMMANDS["plan"])
     out["plan_cached_s"], out["plan_cached_compile_log"] = wall, parse_compile_log(err)
+    out["serve_first_s"] = measure_serve(env)  # fills the cache with the page's programs
+    out["serve_ready_s"] = measure_serve(env)
     return out
+
+
+SERVE_TIMEOUT_S = 600.0
+
+
+def measure_serve(env: dict) -> float:
+    """Seconds from starting ``python -m pineye serve`` (a free loopback port, its warm-up on)
+    until ``/healthz`` answers ``"warm": true``: the server compiled (or loaded) what a plan
+    page runs and answers plans in milliseconds. The process is stopped after."""
+    import json as json_module
+    import socket
+    import urllib.request
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "pineye", "serve", "--port", str(port),
+                             "--log-level", "warning"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        while time.perf_counter() - t0 < SERVE_TIMEOUT_S:
+            if proc.poll() is not None:
+                raise SolverError(f"pineye serve exited ({proc.returncode}) before it was ready")
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=5) as r:
+                    if json_module.loads(r.read()).get("warm"):
+                        return time.perf_counter() - t0
+            except OSError:
+                pass
+            time.sleep(0.05)
+        raise SolverError(f"pineye serve was not ready within {SERVE_TIMEOUT_S:.0f} s")
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def measure_reference(python: str, argv: list[str]) -> dict:
@@ -589,6 +634,11 @@ def format_table(r: dict) -> str:
         row("fresh `pineye plan --deviation 25 --exo`, cache filled",
             f"{cli['plan_cached_s']:.2f} s", "<= 3 s",
             _met(cli["plan_cached_s"], TARGETS["fresh_plan_cached_s"]))
+        if cli.get("serve_ready_s") is not None:
+            row("`pineye serve` ready (warm), first start on the cache",
+                f"{cli['serve_first_s']:.2f} s")
+            row("`pineye serve` ready (warm), cache filled", f"{cli['serve_ready_s']:.2f} s",
+                "<= 5 s", _met(cli["serve_ready_s"], TARGETS["serve_ready_s"]))
     cold = r["cold_start"]
     if cold is None:
         row("cold start: import + first plan (fresh process)", "skipped", "<= 10 s", "n/a")
