@@ -20,6 +20,6 @@ def device_array(x, dtype=float) -> jax.Array:
     """``x`` as a JAX array of ``dtype`` (float: float64 in pineye; None: numpy's own, e.g.
     int64 for a Python int): a device buffer for host data, ``jnp.asarray`` for a JAX array
     or a tracer."""
-    if isinstance(x, jax.Array):
-        return jnp.asarray(x, dtype=dtype)
+    if isinstance(x, jax.Array):  # as it is when it has the dtype (a call costs no dispatch)
+        return x if dtype is None or x.dtype == np.dtype(dtype) else jnp.asarray(x, dtype)
     return jax.device_put(np.asarray(x, dtype=dtype))

@@ -28,7 +28,6 @@ from pathlib import Path
 
 import jax
 
-from .arrays import device_array
 
 #: where exported programs are kept (None: off; plain jit)
 _DIRECTORY: list[Path | None] = [None]
@@ -74,22 +73,30 @@ class Program:
         self.jitted = jax.jit(fn, static_argnames=self.static_argnames)
         self.plain = fn if eager_without_directory else self.jitted
         self._loaded: dict[str, tuple] = {}
+        # one jitted dispatcher per directory: jit's own cache maps each argument structure
+        # to its loaded program, so a call costs what a plain jitted call costs
+        self._dispatch = jax.jit(self._staged, static_argnums=0,
+                                 static_argnames=self.static_argnames)
 
     def __call__(self, *args, **static):
         folder = _DIRECTORY[0]
         if folder is None or set(static) - set(self.static_argnames):
             return self.plain(*args, **static)
-        leaves, in_tree = jax.tree.flatten(args)
-        if any(isinstance(x, jax.core.Tracer) for x in leaves):  # inside jit / vmap / grad
-            return self.jitted(*args, **static)
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+            return self.jitted(*args, **static)  # inside jit / vmap / grad
         try:
-            leaves = [device_array(x, dtype=None) for x in leaves]  # no program per leaf
-            key = self._key(in_tree, leaves, static)
-            entry = self._loaded.get(key) or self._load(folder, key) \
-                or self._export(folder, key, in_tree, leaves, static)
+            return self._dispatch(str(folder), *args, **static)
         except Exception:  # speed only: the same program, traced
             return self.jitted(*args, **static)
-        call, out_tree = entry
+
+    def _staged(self, folder: str, *args, **static):
+        """Traced once per argument structure (by :attr:`_dispatch`): the exported program
+        for it, loaded or exported, called on the arguments."""
+        leaves, in_tree = jax.tree.flatten(args)
+        structs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
+        key = self._key(in_tree, structs, static)
+        call, out_tree = self._loaded.get(key) or self._load(Path(folder), key) \
+            or self._export(Path(folder), key, in_tree, structs, static)
         return jax.tree.unflatten(out_tree, call(*leaves))
 
     def _key(self, in_tree, leaves, static) -> str:
@@ -110,7 +117,7 @@ class Program:
             return None
         with open(path, "rb") as f:
             blob, out_tree = pickle.load(f)
-        entry = (jax.jit(jax.export.deserialize(bytearray(blob)).call), out_tree)
+        entry = (jax.export.deserialize(bytearray(blob)).call, out_tree)
         self._loaded[key] = entry
         return entry
 
@@ -122,8 +129,7 @@ class Program:
             ys, box["tree"] = jax.tree.flatten(out)
             return ys
 
-        exp = jax.export.export(jax.jit(flat))(
-            *[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
+        exp = jax.export.export(jax.jit(flat))(*leaves)
         blob = bytes(exp.serialize())
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".export-")
         try:
@@ -133,7 +139,7 @@ class Program:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
-        entry = (jax.jit(exp.call), box["tree"])
+        entry = (exp.call, box["tree"])
         self._loaded[key] = entry
         return entry
 

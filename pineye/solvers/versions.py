@@ -56,6 +56,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import exported
 from ..arrays import device_array
 from ..errors import InputError, NoSolutionError, Status
 from ..model.patient import Patient
@@ -184,7 +185,8 @@ def _gaze_response(R_target, activations, patient):
     return eye, target, eq.converged & eq.stable, eq.residual_nm
 
 
-_gaze_batch = jax.jit(jax.vmap(_gaze_response, in_axes=(0, 0, None)))
+#: the batched gazes, exported where the command line enables it (pineye.exported)
+_gaze_batch = exported.program(jax.vmap(_gaze_response, in_axes=(0, 0, None)), "gaze_batch")
 _fick = jax.jit(fick_from_rotation)
 # Up to this many gazes (what lateral incomitance needs: primary, right, left) are solved one
 # by one with the jitted single-gaze equilibrium (solvers.equilibrium.equilibrium_deviation), which a plan has already compiled:

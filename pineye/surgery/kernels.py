@@ -1,5 +1,6 @@
 """The compiled surgical kernels every planner shares: each is ``jax.jit`` of one pure
-function, compiled once per process and reused by plans, procedures, cases and studies
+function, compiled once per process (the costly ones exported across processes where the command line
+enables it: :mod:`pineye.exported`) and reused by plans, procedures, cases and studies
 (patients are pytrees and muscles one-hot masks, so nothing re-traces between calls).
 
 Units are SI: recessions and resections in m, force ratios dimensionless, angles in rad.
@@ -10,6 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .. import exported
 from ..model.rotations import fick_from_rotation
 from ..solvers.equilibrium import equilibrium
 from .pathology import fit_force_ratio, with_force_ratio
@@ -44,7 +46,9 @@ def simulate_recession_angles(patient, activations, mask, force_ratio, recession
 
 
 jit_fit_force_ratio = jax.jit(fit_force_ratio)
-jit_fit_recession = jax.jit(fit_recession)
+#: exported where the command line enables it (pineye.exported): a fresh ``pineye serve``
+#: or procedure plan loads it instead of tracing it (seconds)
+jit_fit_recession = exported.program(fit_recession, "fit_recession")
 jit_recessed = jax.jit(recessed)
 jit_resected = jax.jit(resected)
 jit_recession_chord = jax.jit(recession_chord)
@@ -52,4 +56,4 @@ jit_with_force_ratio = jax.jit(with_force_ratio)
 #: Equilibria and clinical angles (rad) after each recession of ``recessions_m`` (k,) of the
 #: masked muscle, in the eye with its fitted pathology: one compiled, vmapped program for
 #: every what-if a plan needs (exact, rounded, cap).
-jit_simulate_recessions = jax.jit(simulate_recession_angles)
+jit_simulate_recessions = exported.program(simulate_recession_angles, "simulate_recessions")
