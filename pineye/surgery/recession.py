@@ -66,7 +66,8 @@ class RecessionFitInfo(NamedTuple):
     r*, the arc length along the sclera in m, read also as ``recession_m``, and whose
     ``residual`` is |D(r*)| in rad). Status: CONVERGED, DIVERGED, AT_BOUND (r* pinned at a
     bound of the search range: no recession in it corrects the deviation), INNER_FAILED
-    (the last equilibrium did not converge), MAX_ITERATIONS."""
+    (the last equilibrium did not converge), MAX_ITERATIONS (the iteration limit, or a
+    stagnated Newton step, reached with |D| above 10 times the tolerance)."""
 
     residual_torque_nm: jax.Array  # (3,) tau_net at primary gaze after r*
     at_bound: jax.Array  # r* pinned at a bound of RECESSION_SEARCH_RANGE_M
@@ -96,6 +97,13 @@ def fit_recession(patient, activations, muscle_mask,
     then a closed-form point of the sclera) rather than on the arc length, whose inverse
     would need an inner Newton solve at every step; r* = arc(phi*) is taken once at the end.
     Steps and tolerance are the metre values over the insertion radius.
+
+    Stage 2 stops at |D| <= ``tolerance_rad`` or, like stage 1, when its Newton step moves r
+    by less than ``STEP_TOLERANCE_M`` (1e-12 m): the equilibrium's own tolerance leaves D a
+    noise floor near 1e-11 rad, where Newton steps of ~1e-12 m no longer lower |D| and a few
+    eyes would otherwise run to ``TOLERANCES.max_iterations``. Such a stagnated fit is CONVERGED
+    when |D| <= 10 ``tolerance_rad`` (the same acceptance as a fit at the iteration limit),
+    MAX_ITERATIONS otherwise; a step stopped by a bound of the search range is AT_BOUND.
     """
     lo, hi = search_range
     i = jnp.argmax(muscle_mask)
@@ -143,19 +151,21 @@ def fit_recession(patient, activations, muscle_mask,
         return dev, slope, eq
 
     def newton_step(state):
-        ph, R0, j, _, _ = state
+        ph, R0, j, _, _, _ = state
         dev, slope, eq = deviation_and_slope(ph, R0)
         raw = -dev / jnp.where(jnp.abs(slope) > 1e-300, slope, 1e-300)
         max_step = MAX_STEP_M / radius
         new = jnp.clip(ph + jnp.clip(raw, -max_step, max_step), phi_lo, phi_hi)
-        return new, eq.rotation, j + 1, dev, eq.converged
+        return new, eq.rotation, j + 1, dev, eq.converged, jnp.abs(new - ph)
 
     def newton_cond(state):
-        ph, _, j, dev, ok = state
-        return (jnp.abs(dev) > tolerance_rad) & (j < TOLERANCES.max_iterations) & ok
+        ph, _, j, dev, ok, moved = state
+        return ((jnp.abs(dev) > tolerance_rad) & (moved > STEP_TOLERANCE_M / radius)
+                & (j < TOLERANCES.max_iterations) & ok)
 
-    phi, R_eq, j, _, _ = jax.lax.while_loop(
-        newton_cond, newton_step, (phi, jnp.eye(3), 0, jnp.asarray(jnp.inf), jnp.asarray(True)))
+    phi, R_eq, j, _, _, _ = jax.lax.while_loop(
+        newton_cond, newton_step, (phi, jnp.eye(3), 0, jnp.asarray(jnp.inf), jnp.asarray(True),
+                                   jnp.asarray(jnp.inf)))
     dev, _, eq = deviation_and_slope(phi, R_eq)
     r = arc_length(patient.semi_axes, u, v, phi)
     residual = primary_torque_after(patient, activations, muscle_mask, r)
