@@ -207,8 +207,7 @@ PIECES = [
           "`pineye bench`: cold start, warm plans, a 1,000-patient batch, the uncertainty of "
           "one plan, the sensitivity study and the gradient-free baseline. Timings move "
           "with the machine and its load; every run prints its own.",
-          [P("bench", "--json", "--cold-repeats", "1", "--out", "{out}/bench.json",
-             show=False)], guide="getting-started.md"),
+          [P("bench", "--cold-repeats", "1")], guide="getting-started.md"),
 ]
 BY_NAME = {p.name: p for p in PIECES}
 GUIDE_TITLES = {"guides/plan.md": "Plan a deviation", "validation.md": "Validation and limitations",

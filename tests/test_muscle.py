@@ -49,14 +49,16 @@ def test_active_is_zero_outside_its_range():
 
 
 def test_curves_are_c1_everywhere():
-    """Left and right derivatives agree at every knot (and the zero extensions)."""
-    d_active = jax.grad(lambda x: CURVES.active(x))
-    d_passive = jax.grad(lambda x: CURVES.passive(x))
+    """Left and right derivatives agree at every knot (and the zero extensions); all knots
+    of a curve in one compiled, vmapped derivative (one eager gradient per knot took a
+    minute for the dense table's 449 knots)."""
     eps = 1e-9
-    for curve, d in ((CURVES.active, d_active), (CURVES.passive, d_passive)):
-        for knot in np.asarray(curve.x):
-            left, right = float(d(knot - eps)), float(d(knot + eps))
-            assert left == pytest.approx(right, abs=1e-5)
+    for curve in (CURVES.active, CURVES.passive):
+        d = jax.jit(jax.vmap(jax.grad(lambda x, c=curve: c(x))))
+        knots = jnp.asarray(curve.x)
+        left, right = np.asarray(d(knots - eps)), np.asarray(d(knots + eps))
+        assert len(left) == len(np.asarray(curve.x)) > 3
+        np.testing.assert_allclose(left, right, rtol=0, atol=1e-5)
 
 
 def test_passive_curve_monotone_and_linear_beyond_table():
