@@ -319,23 +319,26 @@ def measure_warm_plans(n: int, lo: float = 15.0, hi: float = 35.0) -> dict:
     planning.plan(25.0, "exo")  # compiles in this process; not part of the warm numbers
     first = time.perf_counter() - t0
     deviations = np.linspace(lo, hi, n) if n > 1 else np.array([25.0])
-    walls, steps = [], {s: [] for s in STEPS}
+    timed = STEPS + ("program",)  # "program": the compiled planner, which runs the four
+    walls, steps = [], {s: [] for s in timed}
     iterations = {s: [] for s in STEPS}
     for d in deviations:
         t = time.perf_counter()
         p = planning.plan(float(d), "exo")
         walls.append(time.perf_counter() - t)
-        for s in STEPS:
-            steps[s].append(p.steps[s].wall_time_s or 0.0)  # None: inside one program
+        for s in timed:
+            info = p.steps.get(s)
+            steps[s].append((info.wall_time_s if info is not None else None) or 0.0)
+        for s in STEPS:  # a step inside the program has its iterations, not its own time
             iterations[s].append(p.steps[s].iterations)
-    total = sum(walls)
-    share = {s: sum(steps[s]) / total for s in STEPS}
+    typical = statistics.median(walls)  # shares of the median plan (one slow plan, e.g. a
+    share = {s: statistics.median(steps[s]) / typical for s in timed}  # fallback, aside)
     share["other"] = 1.0 - sum(share.values())
     return {
         "deviations_pd": [float(d) for d in deviations],
         "first_plan_in_process_s": first,
         "wall_s": _spread(walls),
-        "step_median_s": {s: statistics.median(steps[s]) for s in STEPS},
+        "step_median_s": {s: statistics.median(steps[s]) for s in timed},
         "step_share": share,
         "step_iterations_median": {s: statistics.median(iterations[s]) for s in STEPS},
     }
@@ -672,10 +675,18 @@ def format_table(r: dict) -> str:
     row("  spread: IQR (q1-q3) / min / max",
         f"{w['iqr'] * 1e3:.2f} ({w['q1'] * 1e3:.2f}-{w['q3'] * 1e3:.2f}) / "
         f"{w['min'] * 1e3:.2f} / {w['max'] * 1e3:.2f} ms")
-    for s in STEPS:
-        row(f"  step {s} (median; share of plan time)",
+    for s in STEPS + ("program",):
+        if s not in wp["step_median_s"]:
+            continue
+        if s != "program" and not wp["step_median_s"][s] and wp["step_median_s"].get("program"):
+            row(f"  step {s}: inside the compiled program, median iterations",
+                f"{wp['step_iterations_median'][s]:g}")
+            continue
+        label = "the compiled plan program" if s == "program" else f"step {s}"
+        row(f"  {label} (median; share of plan time)",
             f"{_ms(wp['step_median_s'][s])}; {100 * wp['step_share'][s]:.0f} %")
-    row("  other (checks, chord, Plan assembly): share", f"{100 * wp['step_share']['other']:.0f} %")
+    row("  other (checks, chord, incomitance, Plan assembly): share",
+        f"{100 * wp['step_share']['other']:.0f} %")
     row("  first plan in this process (JIT compile)", f"{wp['first_plan_in_process_s']:.2f} s")
     row("  speed-up over the reference (18.3 s/pipeline)",
         f"{REFERENCE_PIPELINE_S / w['median']:,.0f}x")

@@ -24,11 +24,10 @@ whose status is not CONVERGED (:func:`pineye.surgery.planning.plan`). The only s
 argument is whether the pathology is comitant (it chooses which fit is traced; overacting
 and paretic differ only in data: the carrier's mask and range); the patient, the
 deviation, the masks, the cap, alpha and tone are data, so one compilation per kind serves
-every plan, and ``jax.vmap(plan_program, ...)`` (:data:`batched_plan_program`) serves a
-batch of patients. Steps 1-3 are one function, :func:`plan_recession` (the plan program
-adds step 4 to it); vmapped (:data:`batched_plan_recession`, with at most the equilibrium
-after r*) it serves the virtual cohorts and the sensitivity study, which read no other
-what-if.
+every plan. Steps 1-3 are one function, :func:`plan_recession` (the plan program adds
+step 4 to it); vmapped over a batch of patients (:data:`batched_plan_recession`, with at most
+the equilibrium after r*) it serves the virtual cohorts and the sensitivity study, which read
+no other what-if.
 
 A plan whose healthy or comitant QP fails its KKT test in JAX is re-planned by the host
 pipeline with proxsuite (the reference solver); the tests compare the two on every
@@ -165,23 +164,13 @@ def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, a
 jit_plan_program = exported.program(plan_program, "plan_program", static_argnames=("comitant",))
 
 
-@partial(jax.jit, static_argnames=("comitant",))
-def batched_plan_program(patients, targets_rad, mask, carrier_mask, ratio_range, cap_mm,
-                         alpha, tone, extra_m, comitant: bool) -> PlanProgramResult:
-    """:func:`plan_program` over a stacked batch of patients and their deviations (one
-    compiled, vmapped program; masks, range, cap, alpha and tone shared)."""
-    one = partial(plan_program, comitant=comitant)
-    return jax.vmap(one, in_axes=(0, 0, None, None, None, None, None, None, None))(
-        patients, targets_rad, mask, carrier_mask, ratio_range, cap_mm, alpha, tone, extra_m)
-
-
 @partial(jax.jit, static_argnames=("comitant", "check"))
 def batched_plan_recession(patients, targets_rad, mask, carrier_mask, ratio_range, alpha,
                            tone, comitant: bool, check: bool = False) -> RecessionProgramResult:
     """:func:`plan_recession` over a stacked batch (one compiled, vmapped program): what the
     batch and the sensitivity study read of a plan, without the plan's other what-ifs (the
     rounded and capped recessions, the unoperated eye): the same r* and force ratios as
-    :data:`batched_plan_program`, in less time and a smaller program to compile."""
+    :func:`plan_program` under vmap, in less time and a smaller program to compile."""
     one = partial(plan_recession, comitant=comitant, check=check)
     return jax.vmap(one, in_axes=(0, 0, None, None, None, None, None))(
         patients, targets_rad, mask, carrier_mask, ratio_range, alpha, tone)
