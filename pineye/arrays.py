@@ -4,8 +4,8 @@ In this JAX, ``jnp.asarray`` of host data (a numpy array, a list, a Python float
 compiled program for each shape and dtype (``jit(stage)``, ``convert_element_type``), and so
 do ``jnp.zeros`` and ``jnp.full``; a fresh process compiles each of them or reads it from its
 compilation cache (10-20 ms apiece). :func:`device_array` puts host data on the device as a
-buffer (``jax.device_put`` of the numpy array: no program), and passes JAX arrays and tracers
-through ``jnp.asarray``, so the pytree builders (patient loading, force laws, curves) cost no
+buffer (``jax.device_put`` of the numpy array: no program), and returns a JAX array or tracer
+as it is (``jnp.asarray`` only to change its dtype), so the pytree builders (patient loading, force laws, curves) cost no
 compilation.
 """
 

@@ -28,7 +28,6 @@ from pathlib import Path
 
 import jax
 
-
 #: where exported programs are kept (None: off; plain jit)
 _DIRECTORY: list[Path | None] = [None]
 SUFFIX = ".jaxexport"

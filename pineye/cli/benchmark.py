@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import statistics
@@ -400,6 +399,7 @@ def measure_baseline(n: int, lo: float = 15.0, hi: float = 35.0, cost_batch: int
     import numpy as np
 
     from pineye.surgery import arguments, baseline, planning
+    from pineye.units import rad_from_pd
 
     baseline.baseline_plan(25.0, "exo")  # compile the baseline's jitted primal functions
     pm = arguments.resolve_patient(None)
@@ -413,7 +413,7 @@ def measure_baseline(n: int, lo: float = 15.0, hi: float = 35.0, cost_batch: int
         b = baseline.baseline_plan(d, "exo")
         work = baseline.gradient_pipeline_work(
             pm.patient, jnp.asarray([p.healthy_activations[m] for m in p.healthy_activations]),
-            mask, math.atan(d / 100.0), p.steps["recession"].iterations)
+            mask, rad_from_pd(d), p.steps["recession"].iterations)
         rows.append({
             "deviation_pd": d,
             "gradient_s": grad_s,

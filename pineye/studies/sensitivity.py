@@ -55,13 +55,10 @@ from ..outputs import writing
 import math
 import time
 from dataclasses import dataclass, field
-from importlib import resources
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ..model import globe
 from ..model.physical import physical_problems
 from ..model.perturbations import (ANTAGONIST, OPERATED, PARAMETER_NAMES, SensitivityParameter,
                                    load_parameters, one_parameter_deltas, perturbed_patient,
@@ -73,10 +70,7 @@ from ..surgery.operations import default_caps_mm
 from ..surgery.pathology import DEFAULT_PATHOLOGY, pathological_muscle, ratio_range_for
 from ..surgery.planner import batched_plan_recession
 from ..surgery.recession import read_recession_fit
-from ..datafiles import commented_csv_rows
-from ..model.muscle import normalised_fibre_length
-from ..model.patient import INSERTION_TOLERANCE_M, MUSCLES, ORBIT_CLEARANCE_M, SEMI_AXIS_RANGE_M
-from ..units import MM
+from ..units import rad_from_pd
 from . import prepare_outputs, resolve_eye, resolve_eyes, write_csv
 from .pipeline import planned_recession, with_patient
 from ..errors import PineyeError, InputError, Status
@@ -385,7 +379,7 @@ def _planned_recessions(designs, pds, kind, tone, bar) -> dict:
     mask = stepwise.MUSCLE_MASKS[muscle]
     carrier_mask = stepwise.MUSCLE_MASKS[carrier or muscle]
     sign = 1.0 if kind == "exo" else -1.0
-    targets = {pd: sign * math.atan(pd / 100.0) for pd in pds}
+    targets = {pd: sign * rad_from_pd(pd) for pd in pds}
     planned, host = {}, []
     runnable = [d for d in designs if d.activations is not None]
     bar.update(len(pds) * (len(designs) - len(runnable)))

@@ -33,7 +33,6 @@ torque; the Jacobian is the Newton solve's own); a Gauss-Newton recession step i
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -44,12 +43,12 @@ from scipy import optimize
 
 from ..solvers.activation import DEFAULT_ALPHA
 from ..solvers.equilibrium import TORQUE_TOLERANCE_NM
-from .pathology import FORCE_RATIO_RANGE, horizontal_deviation, with_force_ratio
+from .pathology import FORCE_RATIO_RANGE, horizontal_deviation
 from ..model.patient import MUSCLES
 from ..model.plant import net_torque
 from ..model.rotations import exp_so3, orthonormalise
 from .recession import RECESSION_SEARCH_RANGE_M, primary_torque_after
-from ..units import MM, NMM_PER_NM
+from ..units import MM, NMM_PER_NM, rad_from_pd
 from . import arguments, stepwise
 from .kernels import jit_fit_force_ratio, jit_with_force_ratio
 from .results import StepInfo, total_time_s
@@ -172,7 +171,7 @@ def baseline_plan(deviation_pd: float, kind: str = "exo", *, patient=None,
 
     # Pathology: sign * D(k) - |target| grows with k (a stronger LR abducts, MR adducts).
     sign = 1.0 if kind == "exo" else -1.0
-    target = math.atan(deviation_pd / 100.0)
+    target = rad_from_pd(deviation_pd)
     counter = _Counter()
     state = {"R": jnp.eye(3), "solves": 0}
 

@@ -151,11 +151,9 @@ def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, a
     eqs, angles = simulate_recession_angles(patient, commands, mask, core.force_ratio,
                                             jnp.concatenate([simulated, jnp.zeros(1)]),
                                             core.pathology_mask)
-    return PlanProgramResult(core.healthy_activations, core.healthy_residual_torque_nm,
-                             core.healthy_kkt, core.healthy_qp_ok, core.pathology,
-                             core.patient_activations, core.unoperated_activations,
-                             core.force_ratio, core.recession, core.recession_chord_m,
-                             simulated, exceeds, eqs, angles)
+    shared = {k: v for k, v in core._asdict().items() if k in PlanProgramResult._fields}
+    return PlanProgramResult(**shared, simulated_m=simulated, exceeds_cap=exceeds,
+                             equilibria=eqs, angles_rad=angles)
 
 
 #: The compiled planner (static: whether the pathology is comitant).

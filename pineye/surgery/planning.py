@@ -24,7 +24,7 @@ from ..model.paths import paths_name
 from ..options import ModelOptions, model_options
 from ..solvers.activation import ActivationResult
 from ..solvers.boxqp import ACTIVE_SET_STEPS
-from ..units import MM, pd_from_rad
+from ..units import MM, pd_from_rad, rad_from_pd
 from .arguments import MAX_DEVIATION_PD, check_pathology_input, check_recession_mm, check_solver_input, resolve_patient
 from .calibrations import resolve_tone
 from .kernels import jit_recession_chord
@@ -156,7 +156,7 @@ def _run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, ton
     carrier = pathological_muscle(pathology, muscle)
     carrier_mask = MUSCLE_MASKS[carrier or muscle]
     sign = 1.0 if kind == "exo" else -1.0
-    target = sign * math.atan(deviation_pd / 100.0)
+    target = sign * rad_from_pd(deviation_pd)
     out = jax.device_get(jit_plan_program(
         pm.patient, target, mask, carrier_mask, np.asarray(ratio_range_for(pathology)),
         float(cap), float(alpha), float(tone), np.asarray(extra_mm, dtype=float) * MM,

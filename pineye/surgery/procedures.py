@@ -40,9 +40,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 
-import jax
 import jax.numpy as jnp
 
 from ..records import NOT_RECORDED, Record
@@ -58,13 +56,13 @@ from ..model.patient import MUSCLES, Patient
 from ..model.objective import objective_name
 from ..model.paths import paths_name
 from .arguments import KINDS, check_pathology_input, check_recession_mm, resolve_patient
-from .calibrations import default_tone, model_keywords
+from .calibrations import model_keywords
 from .planning import plan
 from .results import Deviation, MuscleDose, PlanResult
 from ..options import ModelOptions, split_options
-from .recession import RECESSION_SEARCH_RANGE_M, read_recession_fit
+from .recession import read_recession_fit
 from ..checks import choice, number, require_finite
-from ..units import MM
+from ..units import MM, rad_from_pd
 from ..errors import InputError, NoSolutionError, Status
 
 from ..choices import PROCEDURES  # noqa: E402  ("unilateral", "bilateral", "recess-resect")
@@ -254,7 +252,6 @@ def plan_unilateral(deviation_pd: float, kind: str = "exo", *, muscle=None, pati
     ``recession_mm`` replaces the planned 0.5 mm grid amount in the post-operative outputs
     (it may not exceed the cap)."""
     from .arguments import KINDS, check_pathology_input, check_recession_mm, resolve_patient
-    from .calibrations import default_tone
     from .planning import plan
     from .results import Deviation
 
@@ -305,7 +302,7 @@ def plan_bilateral(deviation_pd: float, kind: str = "exo", *, muscle=None, patie
     pm = resolve_patient(patient, pulleys, force_law, objective, paths)
     fellow_pm = (pm if fellow_patient is None
                  else resolve_patient(fellow_patient, pulleys, force_law, objective, paths))
-    theta = math.atan(pd / 100.0)
+    theta = rad_from_pd(pd)
     shares_pd = (100.0 * math.tan(share * theta), 100.0 * math.tan((1.0 - share) * theta))
     kw = dict(alpha=alpha, tone=tone, solver=solver, pathology=pathology)
     eye_p = fit_eye(pm, "patient", kind, muscle, shares_pd[0], **kw)

@@ -20,7 +20,7 @@ from ..errors import NoSolutionError, Status
 from ..model.patient import MUSCLES, PatientModel
 from ..solvers.activation import DEFAULT_ALPHA, activations_holding_gaze
 from ..solvers.result import TOLERANCES
-from ..units import MM, pd_from_rad
+from ..units import MM, pd_from_rad, rad_from_pd
 from .calibrations import default_tone
 from .kernels import jit_fit_force_ratio, jit_fit_recession, jit_simulate_recessions, jit_with_force_ratio
 from .pathology import FORCE_RATIO_RANGE, aligned_command, check_pathology, pathological_muscle, ratio_range_for
@@ -49,7 +49,7 @@ def fit_pathology(pm: PatientModel, activations, muscle: str, kind: str, deviati
     """The fitted force ratio of ``muscle`` (raises PineyeError when none explains it)."""
     mask = MUSCLE_MASKS[muscle]
     sign = 1.0 if kind == "exo" else -1.0
-    target = sign * math.atan(deviation_pd / 100.0)
+    target = sign * rad_from_pd(deviation_pd)
     fit = jit_fit_force_ratio(pm.patient, jnp.asarray(activations), mask, jnp.asarray(target),
                               tuple(float(x) for x in ratio_range))
     raise_unless_fitted(fit, muscle, kind, deviation_pd, ratio_range)
@@ -171,7 +171,7 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
         # trades torque for effort) leaves the unoperated eye ~1e-4 PD short of the offset, so
         # the offset is iterated until the eye's primary-gaze equilibrium is the measured
         # deviation (dD/d offset ~ 1: a fixed-point iteration converges in a few steps).
-        target = sign * math.atan(deviation_pd / 100.0)
+        target = sign * rad_from_pd(deviation_pd)
         offset, iterations = target, 0
         mask = MUSCLE_MASKS[muscle]
         for _ in range(TOLERANCES.max_iterations):

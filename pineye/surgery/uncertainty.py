@@ -79,12 +79,11 @@ from ..errors import InputError, NoSolutionError, Status
 from ..options import ModelOptions, model_options
 from ..records import Record
 from ..model.innervation import composed_command
-from ..model.patient import MUSCLES
 from ..model.rotations import fick_from_rotation
 from ..solvers.activation import DEFAULT_ALPHA
 from ..solvers.equilibrium import equilibrium, equilibrium_without_tangent
 from ..solvers.versions import clinical_fick, listing_rotation_array
-from ..units import MM, pd_from_rad
+from ..units import MM, pd_from_rad, rad_from_pd
 from . import batch
 from .operations import GRID_MM, MAX_RESECTION_MM, on_grid, recession_cap_mm
 from .cases import patient_label
@@ -408,7 +407,7 @@ class _Setting:
 
     @property
     def target_rad(self) -> float:
-        return self.sign * math.atan(self.target_pd / 100.0)
+        return self.sign * rad_from_pd(self.target_pd)
 
     @property
     def eyes(self) -> int:  # eyes operated alike (bilateral: the fellow is the mirror image)
@@ -440,7 +439,7 @@ def _setting(deviation_pd, kind, patient, pathology, procedure, alpha, tone, cal
     choice(procedure, "procedure", PROCEDURES)
     pm = resolve_patient(patient, pulleys, force_law, objective, paths)
     d = float(deviation_pd)
-    target = 100.0 * math.tan(0.5 * math.atan(d / 100.0)) if procedure == "bilateral" else d
+    target = 100.0 * math.tan(0.5 * rad_from_pd(d)) if procedure == "bilateral" else d
     return _Setting(pm, kind, muscle, batch.ANTAGONIST[muscle], d, target, pathology, procedure,
                     float(alpha), float(tone), recession_cap_mm(muscle, cap_mm))
 
