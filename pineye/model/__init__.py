@@ -3,8 +3,39 @@ their force laws, pulleys, the plant's torques, rotations, and the generated var
 
 JAX runs in float64 from here on: this is the first pineye package that makes JAX arrays, and
 the switch is made before any exists (it is process-wide, as JAX's configuration is).
+
+**XLA's CPU fusion emitters.** Before JAX starts its CPU backend, this adds
+``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS``: XLA then compiles fused loops with
+its classic elemental emitter rather than the MLIR fusion emitters. For pineye's programs
+(small vectors, many nested while loops: the plan program holds the activation QP, the
+pathology and recession fits and six equilibria) that compiles in about a third less CPU time,
+the compiled plan runs faster and a fresh process peaks at about half the memory, with the
+same numbers (``benchmarks/regression.py`` agrees on every value); ``pineye bench`` measures
+it. The flag is set only where it was measured (jaxlib 0.10: XLA rejects a flag it does not
+know, and flags come and go between releases), only if ``XLA_FLAGS`` does not name it already
+(set ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=true`` to keep XLA's default), and it has no
+effect if the process started JAX's backend before importing pineye's model.
 """
 
-import jax
+import os
+from importlib import metadata
+
+FUSION_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
+FLAG_JAXLIB_RELEASES = ("0.10.",)  # the jaxlib releases whose XLA this flag was measured on
+
+
+def _set_xla_flags() -> None:
+    flags = os.environ.get("XLA_FLAGS", "")
+    try:
+        jaxlib = metadata.version("jaxlib")
+    except metadata.PackageNotFoundError:
+        return
+    if jaxlib.startswith(FLAG_JAXLIB_RELEASES) and "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {FUSION_EMITTERS_FLAG}".strip()
+
+
+_set_xla_flags()
+
+import jax  # noqa: E402  (after XLA_FLAGS: JAX reads them when it starts its backend)
 
 jax.config.update("jax_enable_x64", True)

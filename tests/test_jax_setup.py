@@ -1,0 +1,52 @@
+"""The JAX set-up :mod:`pineye.model` makes on import: float64, and XLA's CPU fusion-emitter
+flag where it was measured (jaxlib 0.10), added to XLA_FLAGS before JAX starts its backend,
+never over a choice the caller made."""
+
+import os
+import subprocess
+import sys
+from importlib import metadata
+
+import pytest
+
+from pineye.model import FLAG_JAXLIB_RELEASES, FUSION_EMITTERS_FLAG
+
+PROBE = (
+    "import os\n"
+    "import pineye.model\n"
+    "from jax._src import xla_bridge\n"
+    "assert not xla_bridge.backends_are_initialized(), 'a backend started during the import'\n"
+    "import jax, jax.numpy as jnp\n"
+    "assert jax.config.jax_enable_x64 and jnp.ones(2).dtype == jnp.float64\n"
+    "print(os.environ.get('XLA_FLAGS', ''))\n"
+)
+
+
+def _flags_after_import(xla_flags: str | None) -> str:
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
+    r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
+                       env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.strip()
+
+
+MEASURED = metadata.version("jaxlib").startswith(FLAG_JAXLIB_RELEASES)
+
+
+def test_flag_added_where_measured():
+    assert _flags_after_import(None) == (FUSION_EMITTERS_FLAG if MEASURED else "")
+
+
+@pytest.mark.skipif(not MEASURED, reason="the flag is set only for the jaxlib releases "
+                                         "it was measured on")
+def test_flag_appended_to_other_flags():
+    assert _flags_after_import("--xla_cpu_enable_fast_math=false") == (
+        "--xla_cpu_enable_fast_math=false " + FUSION_EMITTERS_FLAG)
+
+
+@pytest.mark.parametrize("given", ["--xla_cpu_use_fusion_emitters=true",
+                                   "--xla_cpu_use_fusion_emitters=false"])
+def test_callers_choice_kept(given):
+    assert _flags_after_import(given) == given
