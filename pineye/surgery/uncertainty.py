@@ -196,30 +196,48 @@ def _command(x, patient, alpha, tone, carrier_mask, comitant: bool, aligned: boo
     return batch.interior_qp(patient, alpha, tone)[2], with_force_ratio(patient, carrier_mask, x)
 
 
-def _linearised_recession(theta, base, op_mask, ant_mask, carrier_mask, alpha, tone, target,
-                          x0, r0, resection_m, *, comitant):
-    """r*(theta) to first order about the converged nominal solution (x0 = the pathology's
-    parameter, r0): one Newton step on each implicit equation from it — the pathology
-    D(x, theta) = D_meas, then the recession's D_post(r, x, theta) = 0 — with the slopes
-    frozen at the nominal eye. At theta = 0 its gradient is the implicit-function one."""
-    sg = jax.lax.stop_gradient
-    p = batch.perturbed_patient(base, theta, op_mask, ant_mask)
-    p0 = sg(batch.perturbed_patient(base, jnp.zeros(6), op_mask, ant_mask))
+def _implicit_recession_gradient(base, op_mask, ant_mask, carrier_mask, alpha, tone, x0, r0,
+                                 resection_m, *, comitant):
+    r"""dr*/dtheta (m per unit of each perturbed parameter, (6,)) at the nominal eye, by the
+    implicit function theorem on the two equations a plan solves, from the converged nominal
+    solution (x0 = the pathology's parameter, r0 = r*):
 
-    def deviation(x, p_):
-        a, eye = _command(x, p_, alpha, tone, carrier_mask, comitant)
-        return horizontal_deviation(equilibrium(a, eye).rotation, p_)
+    .. math::
+        D(x, \theta) = D_{meas}, \qquad D_{post}(r, x, \theta) = 0
+        \;\Rightarrow\;
+        \frac{dx}{d\theta} = -\frac{\partial_\theta D}{\partial_x D}, \qquad
+        \frac{dr^*}{d\theta} = -\frac{\partial_\theta D_{post}
+            + \partial_x D_{post}\, dx/d\theta}{\partial_r D_{post}}
 
-    def post(r, x, p_):
-        a, eye = _command(x, p_, alpha, tone, carrier_mask, comitant, aligned=True)
-        eye = recessed(resected(eye, ant_mask, resection_m), op_mask, r)
-        return horizontal_deviation(equilibrium(a, eye).rotation, p_)
+    (D the unoperated eye's horizontal deviation under the pathology's command, D_post the
+    operated eye's, both in rad, at theta = 0). Forward mode: one primal evaluation of each
+    deviation and its derivatives along the 7 and 8 unit tangents of (theta, x) and
+    (theta, x, r) at once (``jax.jacfwd``), through the equilibria's implicit tangents. It
+    replaced a reverse pass over r*(theta) linearised about the nominal solution, which gives
+    the same gradient (to 1e-8 relative) from a larger program: for 25 PD of comitant
+    exotropia 3.0 MB of StableHLO against 2.0 MB, about twice the compile time and memory."""
+    def state(z):
+        return batch.perturbed_patient(base, z[:6], op_mask, ant_mask), z[6]
 
-    x = x0 - (deviation(x0, p) - target) / sg(jax.grad(deviation)(x0, p0))
-    return r0 - post(r0, x, p) / sg(jax.grad(post)(r0, x0, p0))
+    def deviation(z):
+        p, x = state(z)
+        a, eye = _command(x, p, alpha, tone, carrier_mask, comitant)
+        return horizontal_deviation(equilibrium(a, eye).rotation, p)
+
+    def post(z):
+        p, x = state(z)
+        a, eye = _command(x, p, alpha, tone, carrier_mask, comitant, aligned=True)
+        eye = recessed(resected(eye, ant_mask, resection_m), op_mask, z[7])
+        return horizontal_deviation(equilibrium(a, eye).rotation, p)
+
+    zeros = jnp.zeros(6)
+    jd = jax.jacfwd(deviation)(jnp.concatenate([zeros, x0[None]]))
+    jp = jax.jacfwd(post)(jnp.concatenate([zeros, x0[None], r0[None]]))
+    dx = -jd[:6] / jd[6]
+    return -(jp[:6] + jp[6] * dx) / jp[7]
 
 
-_recession_gradient = jax.jit(jax.grad(_linearised_recession), static_argnames=("comitant",))
+_recession_gradient = jax.jit(_implicit_recession_gradient, static_argnames=("comitant",))
 
 
 def _gaze_one(healthy, eye, alpha, tone, command_h, target_h, v):
@@ -557,9 +575,8 @@ def recession_gradient(pm, kind: str, deviation_pd: float, *, alpha=DEFAULT_ALPH
         nominal = (_pathology_parameter(st, path), r_mm * MM)
     x0, r0 = (jnp.asarray(float(v)) for v in nominal)
     g = np.asarray(_recession_gradient(
-        jnp.zeros(6), st.pm.patient, st.op_mask, st.ant_mask, st.carrier_mask, st.alpha, st.tone,
-        jnp.asarray(st.target_rad), x0, r0, jnp.asarray(resection_mm * MM),
-        comitant=pathology == "comitant"))
+        st.pm.patient, st.op_mask, st.ant_mask, st.carrier_mask, st.alpha, st.tone, x0, r0,
+        jnp.asarray(resection_mm * MM), comitant=pathology == "comitant"))
     sd = batch.default_sd()
     return {p: float(g[j] * sd[p]) / MM for j, p in enumerate(batch.PERTURBED_PARAMETERS)}
 
