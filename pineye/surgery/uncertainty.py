@@ -640,18 +640,19 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
     shown = np.isin(every, candidate_doses(nominal_opt, cap, window_mm))
     doses_j = jnp.asarray(every * MM)
     s_m = jnp.asarray(resection_mm * MM)
-    h_nom, _ = _batched_postop(jax.tree.map(lambda x: x[None], nominal_sick),
-                               jnp.asarray(path.activations)[None], st.op_mask, doses_j,
-                               st.ant_mask, s_m)
-    nominal_post = _relative_pd(np.asarray(h_nom)[0], st.eyes)
     t0 = time.perf_counter()
     times["nominal"] = t0 - t_start
 
     drawn = draw_eyes(st, n, seed, sd)
     times.update(drawn.times)
     t2 = time.perf_counter()
-    h, ok = batch.ready(_batched_postop(drawn.sick, drawn.activations, st.op_mask, doses_j,
-                                        st.ant_mask, s_m))
+    # every dose on the nominal eye and the drawn ones in one call (the nominal eye first:
+    # one program for both, not one for a batch of one)
+    eyes = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), nominal_sick, drawn.sick)
+    acts = jnp.concatenate([jnp.asarray(path.activations)[None], drawn.activations])
+    h, ok = batch.ready(_batched_postop(eyes, acts, st.op_mask, doses_j, st.ant_mask, s_m))
+    nominal_post = _relative_pd(np.asarray(h)[0], st.eyes)
+    h, ok = h[1:], ok[1:]
     t3 = time.perf_counter()
     times["doses"] = t3 - t2
     brec = batch.ready(_batched_recession_from(
