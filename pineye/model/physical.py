@@ -86,7 +86,7 @@ def field_clearances(semi_axes, points, centre=None) -> np.ndarray:
     semi = np.asarray(semi_axes, dtype=float)
     pts = np.asarray(points, dtype=float)
     # p @ R_k = R_k^T p: the head-frame point in the rotated globe's frame, each gaze k
-    in_globe = np.einsum("...j,kji->...ki", pts, CLEARANCE_ROTATIONS)  # (..., k, 3)
+    in_globe = np.tensordot(pts, CLEARANCE_ROTATIONS, axes=([-1], [1]))  # (..., k, 3)
     if semi.ndim > 1:  # one globe per leading index
         semi = semi.reshape(semi.shape[:1] + (1,) * (in_globe.ndim - 2) + (3,))
     if centre is not None:
