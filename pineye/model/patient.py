@@ -453,9 +453,10 @@ def build_pinocchio_model(text: str, spec: PatientSpec) -> pin.Model:
 
 
 #: the primary-gaze path lengths of a new patient (both path choices: the LTI law's
-#: references), eager in the library, exported where the command line enables it
+#: references), jitted (one program per path choice, where op-by-op it dispatched a dozen
+#: small ones), exported where the command line enables it
 _primary_lengths = exported.program(primary_path_lengths, "primary_path_lengths",
-                                    static_argnames=("paths",), eager_without_directory=True)
+                                    static_argnames=("paths",))
 
 
 def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthCurves,
