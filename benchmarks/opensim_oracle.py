@@ -46,7 +46,7 @@ def replay(pm, deviation_pd=25.0):
     for label, r_mm in (("before", 0.0), ("after r*", p.recession_mm),
                         ("after rounded", p.rounded_recession_mm)):
         eye = OpenSimEye(export_osim(recessed(sick, mask, r_mm * 1e-3), activations=a))
-        q = eye.equilibrium(a)
+        q = eye.equilibrium(a).value
         out[label] = 100 * math.tan(-q[0])  # right eye: abduction = -q1
     return out
 

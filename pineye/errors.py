@@ -36,6 +36,7 @@ class Status(enum.IntEnum):
     INNER_FAILED = 5  #: an inner solve (an equilibrium, a QP) did not converge
     NOT_IDENTIFIABLE = 6  #: the data do not determine the parameters (a fit's sensitivity)
     INFEASIBLE = 7  #: no candidate satisfies the constraints (no valid draw, no better fit)
+    STAGNATED = 8  #: the solve stopped making progress before it met its tolerance
 
     @property
     def message(self) -> str:
@@ -51,6 +52,7 @@ _MESSAGES = {
     Status.INNER_FAILED: "lost its inner equilibrium or QP solve",
     Status.NOT_IDENTIFIABLE: "cannot identify its parameters from the data",
     Status.INFEASIBLE: "has no candidate satisfying its constraints",
+    Status.STAGNATED: "stopped making progress before its tolerance",
 }
 
 

@@ -11,8 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pineye.surgery import arguments, baseline, batch, calibrations, planning
-from pineye.errors import InputError, PineyeError
+from pineye.surgery import arguments, baseline, batch, calibrations, planning, stepwise
+from pineye.errors import InputError, NoSolutionError, PineyeError, Status
+from pineye.solving import TOLERANCES
 
 N = 3
 
@@ -133,6 +134,13 @@ def test_baseline_reaches_the_gradient_plan(pm):
     assert free.pathology_equilibrium_solves >= 4
     assert free.pathology_torque_evaluations >= 4 * free.pathology_equilibrium_solves
     assert free.recession_torque_evaluations >= 3
+    # Each of its solves is one of the protocol's: CONVERGED, the residual in its own unit
+    assert free.pathology.status_of() == Status.CONVERGED
+    assert free.pathology.force_ratio == free.force_ratio
+    assert free.pathology.residual_rad <= TOLERANCES.force_ratio_rad
+    assert free.recession.status_of() == Status.CONVERGED
+    assert free.recession.recession_m == pytest.approx(free.recession_mm * 1e-3, rel=1e-15)
+    assert 0 <= free.recession.residual_nm < 1e-6  # |tau_net(I)| N·m minimised, not zero
     work = baseline.gradient_pipeline_work(
         pm.patient, jnp.asarray(list(grad.healthy_activations.values())), batch.muscle_mask("LR"),
         math.atan(pd / 100.0), grad.steps["recession"].iterations)
@@ -140,6 +148,21 @@ def test_baseline_reaches_the_gradient_plan(pm):
     assert work.pathology_iterations == grad.steps["pathology"].iterations
     assert work.equilibrium_newton_iterations >= work.pathology_iterations
     assert work.torque_passes > 0
+
+
+def test_baseline_solves_report_their_status(pm):
+    # hybr on a non-finite torque: DIVERGED, returned; a target no force ratio up to the
+    # range's top explains (an esotropia asked of the LR: a stronger LR only abducts):
+    # AT_BOUND, raised with the solve's name
+    a = jnp.asarray(stepwise.healthy_activations(pm).activations)
+    eq = baseline.equilibrium_without_gradients(jnp.full(6, jnp.nan), pm.patient)
+    assert eq.status_of() == Status.DIVERGED
+    ok = baseline.equilibrium_without_gradients(a, pm.patient)
+    assert ok.status_of() == Status.CONVERGED and ok.residual_nm <= TOLERANCES.torque_nm
+    with pytest.raises(NoSolutionError) as err:
+        baseline.fit_force_ratio_without_gradients(a, pm.patient, batch.muscle_mask("LR"),
+                                                   0.2, -1.0, 20.3)
+    assert err.value.status == Status.AT_BOUND and err.value.solver == "baseline_force_ratio"
 
 
 def test_baseline_rejects_bad_input():

@@ -17,7 +17,7 @@ from pineye.model.patient import (DEFAULT_PATIENT_FILE, load_patient, load_patie
 from pineye.options import DEFAULT_OPTIONS, ModelOptions, model_options
 from pineye.solvers.activation import DEFAULT_TONE, activations_holding_gaze
 from pineye.solvers.boxqp import gaze_activations
-from pineye.solvers.result import SolverResult
+from pineye.solving import SolverResult
 from pineye.solvers.versions import listing_rotation_array
 from pineye.surgery import arguments, calibrations, planning, results, stepwise
 from pineye.surgery.operations import recession_cap_mm

@@ -142,7 +142,7 @@ def test_six_default_plans_replayed_in_opensim(default_eye):
             q0 = coordinates_from_clinical(np.radians((math.degrees(math.atan(shipped / 100)), 0, 0)))
             q_same = pineye_fick_equilibrium(eye_p, a, q0)
             eye = base if r_mm == 0.0 else opensim_eye(eye_p, a)
-            q_os = eye.equilibrium(a, q0=q_same)  # from the UPAT-law answer: a real solve
+            q_os = eye.equilibrium(a, q0=q_same).value  # from the UPAT-law answer: a real solve
             h_same = _pd(np.asarray(clinical_from_coordinates(q_same))[0])
             h_os = _pd(np.asarray(clinical_from_coordinates(q_os))[0])
             d, t = abs(h_os - shipped), abs(h_same - shipped)
@@ -177,7 +177,7 @@ def test_nine_gaze_of_25_pd_exotropia_in_opensim(default_eye):
         for k in range(len(positions)):
             q0 = coordinates_from_clinical(shipped[k], pm.side)
             q_same = pineye_fick_equilibrium(e.eye, acts[k], q0)
-            q_os = eye.equilibrium(acts[k], q0=q_same)
+            q_os = eye.equilibrium(acts[k], q0=q_same).value
             same = np.asarray(clinical_from_coordinates(q_same, pm.side))
             os_ = np.asarray(clinical_from_coordinates(q_os, pm.side))
             d = float(np.max(np.abs(_pd(os_[:2]) - _pd(shipped[k][:2]))))
@@ -234,7 +234,7 @@ def test_default_plant_of_other_eyes_and_paths(name, paths):
     gaze = 0.0
     for da in (np.zeros(6), np.array([0.03, 0, 0, 0, 0.02, 0])):
         q_p = _pineye_log_equilibrium(pm.patient, a + da, np.zeros(3))
-        q_o = eye.equilibrium(a + da)  # OpenSim's own Newton from primary gaze
+        q_o = eye.equilibrium(a + da).value  # OpenSim's own Newton from primary gaze
         gaze = max(gaze, float(np.max(np.abs(pd(q_o[:2]) - pd(q_p[:2])))))
     label = f"{name}, {paths}"
     def note(value, tol):
@@ -270,7 +270,7 @@ def test_default_plant_of_other_eyes_and_paths(name, paths):
             eye_p = recessed(pm.patient, jnp.asarray(mask), r_mm * 1e-3)
             q_p = _pineye_log_equilibrium(eye_p, a_p, coordinates_from_clinical(
                 np.radians((math.degrees(math.atan(shipped / 100)), 0, 0))))
-            q_o = opensim_eye(eye_p, a_p).equilibrium(a_p, q0=q_p)
+            q_o = opensim_eye(eye_p, a_p).equilibrium(a_p, q0=q_p).value
             h_o = _pd(np.asarray(clinical_from_coordinates(q_o))[0])
             replay = max(replay, abs(h_o - shipped))
     print(f"oracle | default plant {label}, plans replayed (25 PD exo, eso) | {replay:.2e} PD"

@@ -16,6 +16,8 @@ import pytest
 
 pytest.importorskip("opensim")
 
+from pineye.errors import NoSolutionError, Status  # noqa: E402
+from pineye.solving import TOLERANCES  # noqa: E402
 from pineye.interop.conventions import coordinates_from_clinical  # noqa: E402
 from pineye.interop.opensim import export_osim  # noqa: E402
 from pineye.interop.oracle import GAZES_DEG, OpenSimEye, agreement, pineye_state  # noqa: E402
@@ -84,7 +86,10 @@ def test_equilibrium_gaze(setup):
     pm, a, eye, _ = setup
     # a_healthy holds primary gaze; a stronger LR and SO pull the eye out and down.
     for da in (np.zeros(6), np.array([0.03, 0, 0, 0, 0.02, 0])):
-        q = eye.equilibrium(a + da)
+        eq = eye.equilibrium(a + da)
+        assert eq.status_of() == Status.CONVERGED and eq.residual_nm < TOLERANCES.oracle_torque_nm
+        assert eq.coordinates is eq.value and eq.iterations <= TOLERANCES.max_iterations
+        q = eq.value
         # pineye's equilibrium on the same law (Fick), Newton on its own generalized force
         qp = np.zeros(3)
         for _ in range(30):
@@ -100,6 +105,19 @@ def test_equilibrium_gaze(setup):
             assert np.max(np.abs(pd(q))) < GAZE_TOL_PD
 
 
+def test_oracle_equilibrium_reports_its_status(setup):
+    # One Newton step from primary gaze does not reach 1e-12 N·m for a pulled eye: the
+    # solve has no answer within its limit and says so in the error's status.
+    _, a, eye, _ = setup
+    pulled = a + np.array([0.03, 0, 0, 0, 0.02, 0])
+    with pytest.raises(NoSolutionError) as err:
+        eye.equilibrium(pulled, max_iterations=1)
+    assert err.value.status == Status.MAX_ITERATIONS
+    assert err.value.solver == "opensim_equilibrium"
+    full = eye.equilibrium(pulled)
+    assert full.iterations > 1 and full.status == Status.CONVERGED
+
+
 def test_replayed_plan(setup):
     pm, _, _, _ = setup
     p = plan(25.0, "exo", patient=pm, pulleys="fixed", pathology="overacting")
@@ -110,7 +128,7 @@ def test_replayed_plan(setup):
                            (p.rounded_recession_mm, p.rounded_residual.horizontal_pd)):
         eye = OpenSimEye(export_osim(recessed(sick, mask, r_mm * 1e-3), activations=a,
                                      tissue="fick"))
-        q = eye.equilibrium(a)
+        q = eye.equilibrium(a).value
         replayed = 100 * math.tan(-q[0])  # right eye: abduction = -r_eye_add_abd
         assert abs(replayed - expected) < REPLAY_TOL_PD, (r_mm, replayed, expected)
 

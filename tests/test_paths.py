@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import random_rotations
-from pineye.errors import InputError
+from pineye.errors import InputError, Status
 from pineye.model.forcelaw import with_force_law
 from pineye.model.insertions import recessed
 from pineye.model.patient import MUSCLES, load_patient
@@ -229,6 +229,10 @@ def test_ellipsoid_path_is_the_geodesic_over_the_field():
         for i in range(6):
             g = numerical_path(pulley_g[i], p.insertion[i], p.globe_centre, p.semi_axes)
             assert bool(w.wrapped[i]) == (g.arc_m > 0) and g.residual_m < 1e-12
+            # the shooting is a solve of the protocol: CONVERGED, its residual the miss (m);
+            # a straight path is no solve (0 iterations)
+            assert g.status_of() == Status.CONVERGED and g.residual == g.residual_m
+            assert (g.iterations > 0) == bool(w.wrapped[i])
             worst_l = max(worst_l, abs(float(w.length[i]) - g.length) / g.length)
             worst_arm = max(worst_arm, float(np.linalg.norm(np.asarray(w.moment_arm[i])
                                                             - g.moment_arm)

@@ -17,7 +17,9 @@ scipy's least_squares from :math:`\theta = 0` and the arc of the sphere of radiu
 (:func:`pineye.model.wrapping.sphere_path`'s closed form). The path wraps when the segment
 P - I enters the ellipsoid at I: :math:`(P - I) \cdot \nabla F(I) < 0`. Nothing here uses
 the plant's ellipsoid path (:func:`pineye.model.wrapping.ellipsoid_path`), which this checks.
-Then :math:`L = \ell + |P - x(\ell)|`. For a
+The shooting is a solve of the solver protocol (:class:`~pineye.solving.SolverResult`):
+CONVERGED when the distance of P from the tangent line at :math:`x(\ell)` is at most
+``TOLERANCES.geodesic_m`` (m). Then :math:`L = \ell + |P - x(\ell)|`. For a
 geodesic the tension at T along (P - T) does the virtual work of the length, so the moment
 arm is :math:`T \times (P - T)/|P - T|` (about the frame's origin).
 """
@@ -28,16 +30,25 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..errors import NoSolutionError, Status
 from ..model.globe import surface_ratio
 from ..model.wrapping import sphere_path
+from ..solving import TOLERANCES, SolverResult
+
+#: scipy least_squares' ``status`` -> the protocol's (before the residual test; 0: max_nfev)
+_LEAST_SQUARES_STATUS = {-1: Status.DIVERGED, 0: Status.MAX_ITERATIONS}
 
 
 class NumericalPath(NamedTuple):
+    """``aux`` of :func:`numerical_path`'s :class:`~pineye.solving.SolverResult` (whose
+    ``value`` is the shooting's unknowns (theta rad, arc m), and whose ``residual``, read
+    also as ``residual_m``, is the distance of P from the tangent line at T, m)."""
+
     length: float  # m
     arc_m: float  # the geodesic's length on the sclera (m)
     leaving_point: np.ndarray  # (3,) m
     moment_arm: np.ndarray  # (3,) m
-    residual_m: float  # the distance of P from the tangent line at T (m)
+    residual_name = "residual_m"
 
 
 def _geodesic(x0, t0, length, centre, a2):
@@ -53,9 +64,16 @@ def _geodesic(x0, t0, length, centre, a2):
     return sol.y[:3, -1], sol.y[3:, -1]
 
 
-def numerical_path(pulley, insertion, centre, semi_axes) -> NumericalPath:
+def numerical_path(pulley, insertion, centre, semi_axes) -> SolverResult:
     """The shortest wrapped path by geodesic shooting (module docstring), in the ellipsoid's
-    frame (m); straight when the segment P - I clears the ellipsoid."""
+    frame (m); straight when the segment P - I clears the ellipsoid (no solve: 0
+    iterations). A :class:`~pineye.solving.SolverResult`: ``value`` (theta rad, arc m),
+    ``residual`` = ``residual_m`` (m), ``iterations`` the residual evaluations of scipy's
+    least_squares, ``aux`` a :class:`NumericalPath` (read through the result:
+    ``.length``, ``.arc_m``, ``.leaving_point``, ``.moment_arm``). Status CONVERGED, or
+    (raised as :class:`~pineye.errors.NoSolutionError`, ``solver`` "geodesic")
+    MAX_ITERATIONS (least_squares' evaluation limit), DIVERGED (improper or non-finite),
+    STAGNATED (least_squares stopped with the residual above ``TOLERANCES.geodesic_m``)."""
     from scipy.optimize import least_squares
 
     p, i, c, semi = (np.asarray(x, dtype=float) for x in (pulley, insertion, centre,
@@ -66,8 +84,9 @@ def numerical_path(pulley, insertion, centre, semi_axes) -> NumericalPath:
     normal /= np.linalg.norm(normal)
     if np.dot(p - i, normal) >= 0:  # the segment clears the (convex) surface
         d = p - i
-        return NumericalPath(float(np.linalg.norm(d)), 0.0, i,
-                             np.cross(i, d / np.linalg.norm(d)), 0.0)
+        return SolverResult(np.zeros(2), int(Status.CONVERGED), 0, 0.0,
+                            NumericalPath(float(np.linalg.norm(d)), 0.0, i,
+                                          np.cross(i, d / np.linalg.norm(d))))
     start = sphere_path(p - c, i - c)  # the arc on the sphere through I: a first guess
     toward = p - i
     e1 = toward - np.dot(toward, normal) * normal  # tangent, toward the pulley
@@ -91,5 +110,14 @@ def numerical_path(pulley, insertion, centre, semi_axes) -> NumericalPath:
     x, v = end(sol.x)
     d = p - x
     arc = float(sol.x[1]) / scale
-    return NumericalPath(arc + float(np.linalg.norm(d)), arc, x,
-                         np.cross(x, d / np.linalg.norm(d)), float(np.linalg.norm(residual(sol.x))) / scale)
+    miss = float(np.linalg.norm(residual(sol.x))) / scale
+    status = _LEAST_SQUARES_STATUS.get(int(sol.status), Status.CONVERGED)
+    if status == Status.CONVERGED and not miss <= TOLERANCES.geodesic_m:
+        status = Status.STAGNATED if np.isfinite(miss) else Status.DIVERGED
+    if status != Status.CONVERGED:
+        raise NoSolutionError(f"the geodesic shooting {status.message} (P misses the tangent "
+                              f"line by {miss:.2e} m)", status=status, solver="geodesic",
+                              value=miss, bound=TOLERANCES.geodesic_m)
+    return SolverResult(np.array([float(sol.x[0]), arc]), int(status), int(sol.nfev), miss,
+                        NumericalPath(arc + float(np.linalg.norm(d)), arc, x,
+                                      np.cross(x, d / np.linalg.norm(d))))

@@ -14,7 +14,9 @@ exported model, and the globe's mass centre is on the joint anyway):
 arms and torques mapped to the coordinates by :math:`Q = J(q)^T \tau`
 (:mod:`pineye.interop.conventions`). Equilibria are found by Newton on the coordinates
 (:meth:`OpenSimEye.equilibrium`, finite-difference Jacobian) so that the OpenSim side uses
-nothing of pineye's solvers.
+nothing of pineye's solvers; it returns the solver protocol's
+:class:`~pineye.solving.SolverResult` (q* in rad, |Q_net| in N·m) under
+:data:`~pineye.solving.TOLERANCES`.
 
 Needs the ``opensim`` package.
 """
@@ -22,14 +24,28 @@ Needs the ``opensim`` package.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import SolverError
+from ..errors import NoSolutionError, SolverError, Status
 from ..model.plant import muscle_state, orbital_torque
 from .conventions import coordinate_axes, fick_orbital_torque, rotation_from_coordinates
+from ..solving import TOLERANCES, SolverResult
 from .opensim import load_opensim_model
+
+FD_STEP_RAD = 1e-6  # central-difference step of the equilibrium's Jacobian (rad)
+MAX_STEP_RAD = 0.15  # the equilibrium's Newton step is scaled to at most this (rad)
+
+
+class OracleEquilibriumInfo(NamedTuple):
+    """``aux`` of :meth:`OpenSimEye.equilibrium`'s :class:`~pineye.solving.SolverResult`:
+    its ``value`` read also as ``coordinates`` (q*, rad), its ``residual`` as
+    ``residual_nm`` (|Q_net(q*)|, N·m)."""
+
+    value_name = "coordinates"
+    residual_name = "residual_nm"
 
 
 @dataclass(frozen=True)
@@ -175,25 +191,58 @@ class OpenSimEye:
         return EngineState(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4],
                            rows[:, 5], arms, Q)
 
-    def equilibrium(self, activations, q0=(0.0, 0.0, 0.0), tol_nm=1e-12,
-                    max_iterations=40, step_rad=1e-6) -> np.ndarray:
-        """Coordinates q* (rad) with Q_net(q*) = 0: Newton with a central-difference Jacobian,
-        steps limited to 0.15 rad. Raises SolverError when it does not converge."""
+    def equilibrium(self, activations, q0=(0.0, 0.0, 0.0), tol_nm=None,
+                    max_iterations=None, step_rad=FD_STEP_RAD) -> SolverResult:
+        r"""The coordinates :math:`q^*` (rad) with :math:`Q_{net}(q^*) = 0`, as a
+        :class:`~pineye.solving.SolverResult`: Newton
+        :math:`q \leftarrow q - s\,J^{-1} Q_{net}(q)`, J the central-difference Jacobian
+        (step ``step_rad``, N·m/rad), the step scaled by :math:`s \le 1` to at most
+        ``MAX_STEP_RAD``; it stops when :math:`|Q_{net}(q)| <` ``tol_nm`` (default
+        ``TOLERANCES.oracle_torque_nm``) within ``max_iterations`` evaluations of the
+        Jacobian (default ``TOLERANCES.max_iterations``).
+
+        ``value``: q* (3,) rad (read also as ``coordinates``); ``residual``:
+        :math:`|Q_{net}(q^*)|` in N·m (read also as ``residual_nm``); ``iterations``: the
+        Newton steps taken; ``status``: CONVERGED, or (raised) MAX_ITERATIONS, DIVERGED (a
+        non-finite force or a singular Jacobian). A solve without an answer raises
+        :class:`~pineye.errors.NoSolutionError` with that status (``solver`` =
+        "opensim_equilibrium"); nothing of pineye's solvers is used."""
+        tol = TOLERANCES.oracle_torque_nm if tol_nm is None else float(tol_nm)
+        limit = TOLERANCES.max_iterations if max_iterations is None else int(max_iterations)
         q = np.asarray(q0, dtype=float).copy()
-        for _ in range(max_iterations):
+        status, k = Status.MAX_ITERATIONS, 0
+        while True:
             Q = self.net_generalized_force(q, activations)
-            if np.linalg.norm(Q) < tol_nm:
-                return q
+            norm = float(np.linalg.norm(Q))
+            if not np.isfinite(norm):
+                status = Status.DIVERGED
+                break
+            if norm < tol:
+                status = Status.CONVERGED
+                break
+            if k >= limit:
+                break
             J = np.empty((3, 3))
             for j in range(3):
                 dq = np.zeros(3)
                 dq[j] = step_rad
                 J[:, j] = (self.net_generalized_force(q + dq, activations)
                            - self.net_generalized_force(q - dq, activations)) / (2 * step_rad)
-            step = -np.linalg.solve(J, Q)
+            try:
+                step = -np.linalg.solve(J, Q)
+            except np.linalg.LinAlgError:
+                status = Status.DIVERGED
+                break
             size = np.linalg.norm(step)
-            q = q + step * min(1.0, 0.15 / max(size, 1e-300))
-        raise SolverError(f"OpenSim equilibrium did not converge (|Q| = {np.linalg.norm(Q):.2e} N·m)")
+            q = q + step * min(1.0, MAX_STEP_RAD / max(size, 1e-300))
+            k += 1
+        result = SolverResult(q, int(status), k, norm, OracleEquilibriumInfo())
+        if status != Status.CONVERGED:
+            raise NoSolutionError(
+                f"the OpenSim equilibrium {status.message} (|Q| = {norm:.2e} N·m after {k} "
+                f"Newton steps, tolerance {tol:g} N·m)", status=status,
+                solver="opensim_equilibrium", value=tuple(float(x) for x in q), bound=tol)
+        return result
 
 
 def pineye_state(patient, q, activations, tissue: str = "log") -> EngineState:

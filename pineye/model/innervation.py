@@ -21,7 +21,8 @@ force fit holds. The plans' recession fits hold the command of the aligned eye: 
 horizontal recti's for primary gaze + offset, the cyclovertical muscles' for primary gaze.
 
 The eye's own position depends on the command, so the cyclovertical share is a fixed point
-(:func:`pineye.solvers.versions.version_angles` iterates it). Before surgery a comitant eye
+(:func:`pineye.solvers.versions.own_position_gaze` solves it, under the tolerance and
+iteration limit of :data:`pineye.solving.TOLERANCES`). Before surgery a comitant eye
 sits at :math:`\theta + \delta`, where the composed command is the twin's whole command for
 :math:`\theta + \delta`: the deviation is comitant by construction. After a horizontal
 surgery the eye returns toward :math:`\theta`, and its cyclovertical share follows it; the
@@ -39,9 +40,6 @@ import numpy as np
 HORIZONTAL_RECTI = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
 COMMAND_RULES = ("position", "gaze")
 DEFAULT_COMMAND_RULE = "position"
-#: the fixed point of the cyclovertical share: stop when the eye moves less than this (deg)
-POSITION_TOLERANCE_DEG = 1e-7
-POSITION_MAX_ITERATIONS = 12
 
 
 def composed_command(horizontal, cyclovertical):

@@ -25,8 +25,8 @@ import jax.numpy as jnp
 
 from ..model.plant import net_torque
 from ..model.rotations import exp_so3, fick_from_rotation, hat, orthonormalise
-from ..errors import NoSolutionError
-from .result import TOLERANCES, SolverResult, Status, first_status
+from ..errors import NoSolutionError, Status
+from ..solving import TOLERANCES, SolverResult, first_status
 
 TORQUE_TOLERANCE_NM = TOLERANCES.torque_nm  # ~1e-11 rad of gaze at ~1e-2 N·m/rad stiffness
 MAX_STEP_RAD = 0.15
@@ -49,7 +49,7 @@ class EquilibriumInfo(NamedTuple):
         return self.max_stiffness_eigenvalue < 0
 
 
-#: The equilibrium's result type: a :class:`~pineye.solvers.result.SolverResult`.
+#: The equilibrium's result type: a :class:`~pineye.solving.SolverResult`.
 Equilibrium = SolverResult
 
 

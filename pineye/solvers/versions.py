@@ -41,9 +41,29 @@ A fellow eye is computed in its own model's frame at its own abduction angle: he
 is the patient's right eye's abduction and the fellow left eye's adduction (a right-eye model
 file may stand for the left fellow eye: mirror images give the same clinical-sign numbers).
 
+**The eye's own position** (a comitant eye under the "position" rule,
+:mod:`pineye.model.innervation`): its cyclovertical muscles receive the twin's command for
+the eye's own orbital position, which depends on that command. :func:`own_position_gaze`
+solves the fixed point: with c the command of the gaze (+ offset), :math:`L(h, v)` the
+Listing rotation and :math:`a^*(R)` the twin's activations holding R,
+
+.. math:: R_0 = \mathrm{eq}(c, R_c), \qquad
+          R_{n+1} = \mathrm{eq}\big(\mathrm{compose}(c, a^*(L(h(R_n), v))),\ L(h(R_n), v)\big),
+
+h(R) the eye's abduction (rad), v the command's elevation, compose the horizontal recti's
+share of c with the cyclovertical muscles' of :math:`a^*`. It stops when the step
+:math:`\max_i |\mathrm{fick}(R_{n+1}) - \mathrm{fick}(R_n)|_i` (rad) is at most
+``TOLERANCES.own_position_rad``, within ``TOLERANCES.own_position_max_iterations`` steps (the
+map contracts by about 0.05 per step: 8 steps from 0.26 rad to 4e-10 rad for 25 PD of
+exotropia after surgery). It is the one implementation, pure JAX (a ``lax.while_loop``),
+vmapped here over the gazes of a table and by :mod:`pineye.surgery.uncertainty` over drawn
+eyes.
+
 Numerics: the activations for each gaze are a proxsuite QP solved in numpy (one per gaze);
 the equilibrium of one gaze is one jitted function, vmapped over a fixed-size batch of gazes
-(padded, so that one compilation serves every table and chart).
+(padded, so that one compilation serves every table and chart). The own-position iteration's
+QPs are the JAX box QP (:func:`pineye.solvers.boxqp.gaze_activations`, KKT-checked: it
+agrees with proxsuite to ~1e-13), inside one compiled program per batch.
 """
 
 
@@ -51,6 +71,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -60,12 +81,13 @@ from .. import exported
 from ..arrays import device_array
 from ..errors import InputError, NoSolutionError, Status
 from ..model.patient import Patient
-from ..model.innervation import (DEFAULT_COMMAND_RULE, POSITION_MAX_ITERATIONS,
-                                POSITION_TOLERANCE_DEG, composed_command)
+from ..model.innervation import DEFAULT_COMMAND_RULE, composed_command
 from ..model.rotations import exp_so3, fick_from_rotation
 from ..units import pd_from_rad
+from ..solving import TOLERANCES, SolverResult, first_status
 from .activation import activations_holding_gaze
-from .equilibrium import equilibrium, equilibrium_deviation
+from .boxqp import gaze_activations
+from .equilibrium import equilibrium, equilibrium_deviation, equilibrium_without_tangent
 
 GAZE_BATCH = 9  # gazes per compiled call (the nine diagnostic positions fill one batch)
 DEFAULT_LATERAL_DEG = 25.0
@@ -248,6 +270,115 @@ def _checked(eye, tgt, ok, what):
     return eye, tgt
 
 
+# ----------------------------------------------------------------------------- own position
+
+
+class OwnPositionInfo(NamedTuple):
+    """The own-position solve's extras (``aux`` of :func:`own_position_gaze`'s
+    :class:`~pineye.solving.SolverResult`, whose ``value`` is the eye's rotation (3, 3),
+    read also as ``rotation``, and whose ``residual`` is the last step's change of gaze
+    :math:`\max_i |\Delta\,\mathrm{fick}_i|` in rad, read also as ``step_rad``)."""
+
+    fick_rad: jax.Array  # (3,) the eye's Fick angles at ``value``, clinical signs (rad)
+    equilibrium_status: jax.Array  # the Status code of the last inner equilibrium
+    qp_ok: jax.Array  # every own-position QP passed its KKT test
+    innervation_residual_nm: jax.Array  # largest |A a + b| the twin's QPs left (N·m)
+    value_name = "rotation"
+    residual_name = "step_rad"
+
+
+def own_position_gaze(healthy, eye, alpha, tone, command, start, elevation_rad) -> SolverResult:
+    r"""The eye's gaze with its cyclovertical muscles on its own position's command (module
+    docstring): ``command`` (6,) the command of the gaze (+ offset), ``start`` (3, 3) the
+    rotation the first equilibrium starts from (the command's gaze), ``elevation_rad`` the
+    command's elevation (rad); ``healthy`` the twin whose QP (``alpha``, ``tone``) gives the
+    own position's command, ``eye`` the eye as it is. Pure JAX (``jit``/``vmap``).
+
+    A :class:`~pineye.solving.SolverResult` (aux :class:`OwnPositionInfo`): ``iterations``
+    the fixed-point steps after the first equilibrium; status CONVERGED (step at most
+    ``TOLERANCES.own_position_rad``), INNER_FAILED (an equilibrium not CONVERGED, i.e. not
+    converged or unstable, or a QP failing its KKT test; ``aux.equilibrium_status`` says
+    which equilibrium status), MAX_ITERATIONS (``TOLERANCES.own_position_max_iterations``
+    steps) or DIVERGED (a non-finite gaze)."""
+    s = healthy.side
+    eq0 = equilibrium_without_tangent(command, eye, start)
+    converged = jnp.int32(int(Status.CONVERGED))
+
+    def cond(state):
+        _, angles, k, step, eq_status, qp_ok, _ = state
+        return (~(step <= TOLERANCES.own_position_rad)
+                & (k < TOLERANCES.own_position_max_iterations)
+                & (eq_status == converged) & qp_ok & jnp.all(jnp.isfinite(angles)))
+
+    def body(state):
+        R, angles, k, _, _, qp_ok, worst = state
+        Ro = listing_rotation_array(angles[0], elevation_rad, s)
+        A, b, own, own_ok, _ = gaze_activations(healthy, alpha, tone, Ro)
+        e = equilibrium_without_tangent(composed_command(command, own), eye, Ro)
+        moved = clinical_fick(e.rotation, s)
+        return (e.rotation, moved, k + 1, jnp.max(jnp.abs(moved - angles)), e.status,
+                qp_ok & own_ok, jnp.maximum(worst, jnp.max(jnp.abs(A @ own + b))))
+
+    init = (eq0.rotation, clinical_fick(eq0.rotation, s), jnp.asarray(0, dtype=jnp.int32),
+            jnp.asarray(jnp.inf), eq0.status, jnp.asarray(True), jnp.asarray(0.0))
+    R, angles, k, step, eq_status, qp_ok, worst = jax.lax.while_loop(cond, body, init)
+    status = first_status((~jnp.all(jnp.isfinite(angles)), Status.DIVERGED),
+                          ((eq_status != converged) | ~qp_ok, Status.INNER_FAILED),
+                          (~(step <= TOLERANCES.own_position_rad), Status.MAX_ITERATIONS))
+    return SolverResult(R, status, k, step, OwnPositionInfo(angles, eq_status, qp_ok, worst))
+
+
+#: :func:`own_position_gaze` over a batch of gazes (command, start, elevation: leading axis)
+#: of one eye, exported where the command line enables it (pineye.exported)
+_own_position_batch = exported.program(
+    jax.vmap(own_position_gaze, in_axes=(None, None, None, None, 0, 0, 0)), "own_position_batch")
+
+
+def own_position_angles(e, commands, starts, elevation_rad, alpha: float, tone: float):
+    """The Fick angles (n, 3) rad, clinical signs, of eye ``e`` (an :class:`EyeInVersion`)
+    at its own position (:func:`own_position_gaze`) under ``commands`` (n, 6) from
+    ``starts`` (n, 3, 3) at elevations (n,) rad, and the largest torque (N·m) the twin's
+    own-position QPs left. Solved in batches of GAZE_BATCH (padded); raises
+    :class:`~pineye.errors.NoSolutionError` carrying the status of a gaze without an answer
+    (the inner equilibrium's for a gaze with no stable equilibrium)."""
+    commands = np.asarray(commands, dtype=float)
+    starts = np.asarray(starts, dtype=float)
+    elevation_rad = np.asarray(elevation_rad, dtype=float)
+    n = commands.shape[0]
+    pad = (-n) % GAZE_BATCH
+    if pad:  # repeat the last gaze so that every call has the compiled batch shape
+        commands, starts, elevation_rad = (np.concatenate([x, np.repeat(x[-1:], pad, axis=0)])
+                                           for x in (commands, starts, elevation_rad))
+    parts = []
+    for k in range(0, commands.shape[0], GAZE_BATCH):
+        batch = slice(k, k + GAZE_BATCH)
+        parts.append(jax.device_get(_own_position_batch(
+            e.healthy, e.eye, jnp.asarray(alpha), jnp.asarray(tone), jnp.asarray(commands[batch]),
+            jnp.asarray(starts[batch]), jnp.asarray(elevation_rad[batch]))))
+    status = np.concatenate([np.asarray(r.status) for r in parts])[:n]
+    angles = np.concatenate([np.asarray(r.fick_rad) for r in parts])[:n]
+    if np.any(status != int(Status.CONVERGED)):
+        bad = int(np.flatnonzero(status != int(Status.CONVERGED))[0])
+        r = parts[bad // GAZE_BATCH]
+        i = bad % GAZE_BATCH
+        code = Status(int(status[bad]))
+        h, v = np.degrees(angles[bad, 0]), np.degrees(elevation_rad[bad])
+        inner = Status(int(np.asarray(r.equilibrium_status)[i]))
+        if code == Status.INNER_FAILED and inner != Status.CONVERGED:
+            raise NoSolutionError(
+                f"the {e.role} eye has no stable equilibrium under the innervation of its own "
+                f"position ({h:+.0f} deg abduction, {v:+.0f} deg elevation) in this model",
+                status=inner, solver="equilibrium", value=(float(h), float(v)))
+        raise NoSolutionError(
+            f"the {e.role} eye's own-position iteration {code.message} at ({h:+.0f} deg "
+            f"abduction, {v:+.0f} deg elevation): last step {float(np.asarray(r.residual)[i]):.2e}"
+            f" rad after {int(np.asarray(r.iterations)[i])} steps (tolerance "
+            f"{TOLERANCES.own_position_rad:g} rad)", status=code, solver="own_position",
+            value=(float(h), float(v)), bound=TOLERANCES.own_position_rad)
+    residual = max(float(np.max(np.asarray(r.innervation_residual_nm))) for r in parts)
+    return angles, residual
+
+
 # ----------------------------------------------------------------------------- eyes
 
 
@@ -314,21 +445,13 @@ def eye_in_version(e: EyeInVersion, h, v, cache: InnervationCache):
     :func:`eye_command`, with, under the "position" rule, the cyclovertical share iterated
     to the eye's own orbital position (:mod:`pineye.model.innervation`)."""
     start, acts, targets, residual = eye_command(e, h, v, cache)
-    eye, _ = eye_gaze_angles(start, acts, e.eye, what=f"{e.role} eye")
     if (e.command_rule == "gaze" or e.offset_kind == "constant"
             or not (e.offset_deg or e.vertical_offset_deg)):  # only a comitant eye's offset
+        eye, _ = eye_gaze_angles(start, acts, e.eye, what=f"{e.role} eye")
         return eye, targets, residual
-    elevation = np.asarray(v, dtype=float) + e.vertical_offset_deg
-    for _ in range(POSITION_MAX_ITERATIONS):
-        own = cache.get(e.healthy, np.degrees(eye[:, 0]), elevation)
-        residual = max(residual, float(np.max(np.abs(own.residual_torque_nm))))
-        moved, _ = eye_gaze_angles(own.targets, composed_command(acts, own.activations), e.eye,
-                                   what=f"{e.role} eye")
-        step = float(np.max(np.abs(np.degrees(moved - eye))))
-        eye = moved
-        if step <= POSITION_TOLERANCE_DEG:
-            break
-    return eye, targets, residual
+    elevation = np.radians(np.asarray(v, dtype=float) + e.vertical_offset_deg)
+    eye, own_residual = own_position_angles(e, acts, start, elevation, cache.alpha, cache.tone)
+    return eye, targets, max(residual, own_residual)
 
 
 @dataclass(frozen=True)

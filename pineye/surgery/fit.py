@@ -67,7 +67,7 @@ import numpy as np
 from ..errors import InputError, NoSolutionError, Status
 from ..options import ModelOptions, model_options
 from ..records import Record
-from ..solvers.result import TOLERANCES, SolverResult
+from ..solving import TOLERANCES, SolverResult
 from .pathology import aligned_command
 from ..solvers.activation import activation_tangent
 from ..solvers.equilibrium import equilibrium

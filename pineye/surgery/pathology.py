@@ -24,7 +24,8 @@ import jax.numpy as jnp
 from ..solvers.equilibrium import deviation_derivative, equilibrium
 from ..model.innervation import composed_command
 from ..model.rotations import fick_from_rotation
-from ..solvers.result import TOLERANCES, SolverResult, Status, first_status
+from ..errors import Status
+from ..solving import TOLERANCES, SolverResult, first_status
 
 FORCE_RATIO_RANGE = (0.25, 4.0)
 ANGLE_TOLERANCE_RAD = TOLERANCES.force_ratio_rad
@@ -46,7 +47,7 @@ class PathologyFitInfo(NamedTuple):
     value_name = "force_ratio"
 
 
-#: The force-ratio fit's result type: a :class:`~pineye.solvers.result.SolverResult`.
+#: The force-ratio fit's result type: a :class:`~pineye.solving.SolverResult`.
 PathologyFit = SolverResult
 
 
@@ -158,7 +159,7 @@ class ComitantFitInfo(NamedTuple):
     value_name = "offset_rad"
 
 
-#: The comitant fit's result type: a :class:`~pineye.solvers.result.SolverResult`.
+#: The comitant fit's result type: a :class:`~pineye.solving.SolverResult`.
 ComitantFit = SolverResult
 
 

@@ -18,7 +18,7 @@ r"""The compiled planner: a whole one-muscle plan as one jitted program over the
    recessions given by the caller (the what-if of :func:`pineye.surgery.planning.simulate`),
    and the unoperated eye under its own command (no recession: the measured deviation).
 
-Every solve returns a :class:`~pineye.solvers.result.SolverResult`; the host reads the
+Every solve returns a :class:`~pineye.solving.SolverResult`; the host reads the
 whole :class:`PlanProgramResult` in one transfer and raises the error of the first step
 whose status is not CONVERGED (:func:`pineye.surgery.planning.plan`). The only static
 argument is whether the pathology is comitant (it chooses which fit is traced; overacting
@@ -44,7 +44,7 @@ import jax.numpy as jnp
 
 from .. import exported
 from ..solvers.boxqp import gaze_activations
-from ..solvers.result import SolverResult
+from ..solving import SolverResult
 from ..units import MM
 from .kernels import simulate_recession_angles
 from .operations import GRID_MM

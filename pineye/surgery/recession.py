@@ -36,7 +36,8 @@ from ..model.insertions import recessed, recession_chord, with_insertion  # noqa
 from ..model.plant import net_torque
 from ..model.rotations import fick_from_rotation
 from ..units import NMM_PER_NM
-from ..solvers.result import TOLERANCES, SolverResult, Status, first_status
+from ..errors import Status
+from ..solving import TOLERANCES, SolverResult, first_status
 
 # 0 to 20 mm of sclera: past ~20 mm a 12 mm globe's insertion is > 90 deg behind its
 # primary place; the straight-path muscle model has no meaning there.
@@ -74,7 +75,7 @@ class RecessionFitInfo(NamedTuple):
     value_name = "recession_m"
 
 
-#: The recession fit's result type: a :class:`~pineye.solvers.result.SolverResult`.
+#: The recession fit's result type: a :class:`~pineye.solving.SolverResult`.
 RecessionFit = SolverResult
 
 

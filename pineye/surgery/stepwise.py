@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import NoSolutionError, Status
 from ..model.patient import MUSCLES, PatientModel
 from ..solvers.activation import DEFAULT_ALPHA, activations_holding_gaze
-from ..solvers.result import TOLERANCES
+from ..solving import TOLERANCES
 from ..units import MM, pd_from_rad, rad_from_pd
 from .calibrations import default_tone
 from .kernels import jit_fit_force_ratio, jit_fit_recession, jit_simulate_recessions, jit_with_force_ratio

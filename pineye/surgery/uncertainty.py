@@ -78,11 +78,10 @@ import numpy as np
 from ..errors import InputError, NoSolutionError, Status
 from ..options import ModelOptions, model_options
 from ..records import Record
-from ..model.innervation import composed_command
 from ..model.rotations import fick_from_rotation
 from ..solvers.activation import DEFAULT_ALPHA
 from ..solvers.equilibrium import equilibrium, equilibrium_without_tangent
-from ..solvers.versions import clinical_fick, listing_rotation_array
+from ..solvers.versions import clinical_fick, listing_rotation_array, own_position_gaze
 from ..units import MM, pd_from_rad, rad_from_pd
 from . import batch
 from .operations import GRID_MM, MAX_RESECTION_MM, on_grid, recession_cap_mm
@@ -234,30 +233,17 @@ def _gaze_one(healthy, eye, alpha, tone, command_h, target_h, v):
     return d, qp_ok & eq.converged & eq.stable & jnp.all(jnp.isfinite(d))
 
 
-#: steps of the cyclovertical share's fixed point in a drawn eye (pineye.model.innervation)
-OWN_POSITION_STEPS = 6
-
-
 def _gaze_one_own_position(healthy, eye, alpha, tone, command_h, target_h, v):
     """:func:`_gaze_one` for a comitant eye: the horizontal recti's command of the gaze +
-    offset, the cyclovertical muscles' of the eye's own position, iterated
-    ``OWN_POSITION_STEPS`` times (pineye.model.innervation; the table's rule)."""
+    offset, the cyclovertical muscles' of the eye's own position, solved to its fixed point
+    by :func:`pineye.solvers.versions.own_position_gaze` (the table's rule and solve); a
+    draw's gaze counts where that solve is CONVERGED."""
     s = healthy.side
     Rc = listing_rotation_array(command_h, v, s)
     _, _, a, qp_ok = batch.interior_qp(healthy, alpha, tone, Rc)
-    eq = equilibrium_without_tangent(a, eye, Rc)
-
-    def step(_, carry):
-        R, ok = carry
-        Ro = listing_rotation_array(clinical_fick(R, s)[0], v, s)
-        _, _, own, own_ok = batch.interior_qp(healthy, alpha, tone, Ro)
-        e = equilibrium_without_tangent(composed_command(a, own), eye, Ro)
-        return e.rotation, ok & own_ok & e.converged & e.stable
-
-    R, ok = jax.lax.fori_loop(0, OWN_POSITION_STEPS, step,
-                              (eq.rotation, qp_ok & eq.converged & eq.stable))
-    d = clinical_fick(R, s) - clinical_fick(listing_rotation_array(target_h, v, s), s)
-    return d, ok & jnp.all(jnp.isfinite(d))
+    own = own_position_gaze(healthy, eye, alpha, tone, a, Rc, v)
+    d = own.fick_rad - clinical_fick(listing_rotation_array(target_h, v, s), s)
+    return d, qp_ok & own.ok & jnp.all(jnp.isfinite(d))
 
 
 _gazes_one_eye = jax.vmap(_gaze_one, in_axes=(None, None, None, None, 0, 0, 0))
