@@ -159,7 +159,7 @@ def test_baseline_solves_report_their_status(pm):
     assert eq.status_of() == Status.DIVERGED
     ok = baseline.equilibrium_without_gradients(a, pm.patient)
     assert ok.status_of() == Status.CONVERGED and ok.residual_nm <= TOLERANCES.torque_nm
-    with pytest.raises(NoSolutionError) as err:
+    with pytest.raises(NoSolutionError, match="no force ratio up to 4 explains 20.3 PD") as err:
         baseline.fit_force_ratio_without_gradients(a, pm.patient, batch.muscle_mask("LR"),
                                                    0.2, -1.0, 20.3)
     assert err.value.status == Status.AT_BOUND and err.value.solver == "baseline_force_ratio"

@@ -110,7 +110,8 @@ def test_oracle_equilibrium_reports_its_status(setup):
     # solve has no answer within its limit and says so in the error's status.
     _, a, eye, _ = setup
     pulled = a + np.array([0.03, 0, 0, 0, 0.02, 0])
-    with pytest.raises(NoSolutionError) as err:
+    with pytest.raises(NoSolutionError, match="did not converge within the iteration limit"
+                       r".* after 1 Newton steps") as err:
         eye.equilibrium(pulled, max_iterations=1)
     assert err.value.status == Status.MAX_ITERATIONS
     assert err.value.solver == "opensim_equilibrium"
