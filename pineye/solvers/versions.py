@@ -274,7 +274,7 @@ def _checked(eye, tgt, ok, what):
 
 
 class OwnPositionInfo(NamedTuple):
-    """The own-position solve's extras (``aux`` of :func:`own_position_gaze`'s
+    r"""The own-position solve's extras (``aux`` of :func:`own_position_gaze`'s
     :class:`~pineye.solving.SolverResult`, whose ``value`` is the eye's rotation (3, 3),
     read also as ``rotation``, and whose ``residual`` is the last step's change of gaze
     :math:`\max_i |\Delta\,\mathrm{fick}_i|` in rad, read also as ``step_rad``)."""

@@ -113,7 +113,7 @@ class BaselineEquilibriumInfo(NamedTuple):
 
 
 class BaselinePathologyInfo(NamedTuple):
-    """``aux`` of :func:`fit_force_ratio_without_gradients`' :class:`SolverResult`: its
+    r"""``aux`` of :func:`fit_force_ratio_without_gradients`' :class:`SolverResult`: its
     ``value`` read also as ``force_ratio``, its ``residual`` as ``residual_rad``
     (:math:`|D(k) - \theta_{target}|`, rad); the equilibrium at k (``rotation``), its
     largest symmetric-stiffness eigenvalue (N·m/rad, < 0 stable), the equilibrium solves of
@@ -132,7 +132,7 @@ class BaselinePathologyInfo(NamedTuple):
 
 
 class BaselineRecessionInfo(NamedTuple):
-    """``aux`` of :func:`fit_recession_without_gradients`' :class:`SolverResult`: its
+    r"""``aux`` of :func:`fit_recession_without_gradients`' :class:`SolverResult`: its
     ``value`` read also as ``recession_m`` (m of sclera), its ``residual`` as
     ``residual_nm`` (:math:`|\tau_{net}(I; p(r^*))|`, N·m: the minimum of what it drives
     toward zero, not zero in general: one unknown, three torque components); the torque
@@ -192,10 +192,10 @@ def stiffness_by_differences(R, activations, patient, counter: _Counter):
 
 def fit_force_ratio_without_gradients(activations, patient, mask, target_rad: float,
                                       sign: float, deviation_pd: float) -> SolverResult:
-    r"""The force ratio k with :math:`s\,D(k) = 	heta_{target}` (s = +1 exo, -1 eso) by
+    r"""The force ratio k with :math:`s\,D(k) = \theta_{target}` (s = +1 exo, -1 eso) by
     brentq on a bracket grown from k = 1 (module docstring), each D(k) an equilibrium of
     :func:`equilibrium_without_gradients` warm-started from the last. A
-    :class:`SolverResult`: ``value`` k, ``residual`` :math:`|s D(k) - 	heta_{target}|`
+    :class:`SolverResult`: ``value`` k, ``residual`` :math:`|s D(k) - \theta_{target}|`
     (rad) at the equilibrium re-solved at k, ``iterations`` brentq's. CONVERGED when brentq
     converged, the residual is at most ``TOLERANCES.force_ratio_rad`` (the gradient fit's
     test) and the equilibrium at k is stable; otherwise :class:`NoSolutionError` (``solver``
@@ -264,9 +264,9 @@ def fit_force_ratio_without_gradients(activations, patient, mask, target_rad: fl
 
 def fit_recession_without_gradients(sick, activations, mask,
                                     deviation_pd: float) -> SolverResult:
-    r""":math:`r^* = rg\min_r \|s\,	au_{net}(I; p(r))\|^2` on ``RECESSION_SEARCH_RANGE_M``
+    r""":math:`r^* = \arg\min_r \|s\,\tau_{net}(I; p(r))\|^2` on ``RECESSION_SEARCH_RANGE_M``
     by bounded Brent (module docstring). A :class:`SolverResult`: ``value`` r* (m),
-    ``residual`` :math:`|	au_{net}(I; p(r^*))|` (N·m), ``iterations`` Brent's. Status
+    ``residual`` :math:`|\tau_{net}(I; p(r^*))|` (N·m), ``iterations`` Brent's. Status
     CONVERGED (Brent met its x tolerance ``BOUNDED_XATOL_M`` inside the range); otherwise
     :class:`NoSolutionError` (``solver`` "baseline_recession") with AT_BOUND (r* at the top
     of the range: no recession in it corrects the deviation), MAX_ITERATIONS (Brent's limit)
