@@ -330,7 +330,7 @@ def own_position_gaze(healthy, eye, alpha, tone, command, start, elevation_rad) 
 
 #: :func:`own_position_gaze` over a batch of gazes (command, start, elevation: leading axis)
 #: of one eye, exported where the command line enables it (pineye.exported)
-_own_position_batch = exported.program(
+own_position_batch = exported.program(
     jax.vmap(own_position_gaze, in_axes=(None, None, None, None, 0, 0, 0)), "own_position_batch")
 
 
@@ -352,7 +352,7 @@ def own_position_angles(e, commands, starts, elevation_rad, alpha: float, tone: 
     parts = []
     for k in range(0, commands.shape[0], GAZE_BATCH):
         batch = slice(k, k + GAZE_BATCH)
-        parts.append(jax.device_get(_own_position_batch(
+        parts.append(jax.device_get(own_position_batch(
             e.healthy, e.eye, jnp.asarray(alpha), jnp.asarray(tone), jnp.asarray(commands[batch]),
             jnp.asarray(starts[batch]), jnp.asarray(elevation_rad[batch]))))
     status = np.concatenate([np.asarray(r.status) for r in parts])[:n]
