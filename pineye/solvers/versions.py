@@ -299,7 +299,14 @@ def own_position_gaze(healthy, eye, alpha, tone, command, start, elevation_rad) 
     ``TOLERANCES.own_position_rad``), INNER_FAILED (an equilibrium not CONVERGED, i.e. not
     converged or unstable, or a QP failing its KKT test; ``aux.equilibrium_status`` says
     which equilibrium status), MAX_ITERATIONS (``TOLERANCES.own_position_max_iterations``
-    steps) or DIVERGED (a non-finite gaze)."""
+    steps) or DIVERGED (a non-finite gaze).
+
+    Own loop rather than optimistix.FixedPointIteration (on the abduction h, the only part of
+    the iterate the map reads): the loop stops at an inner failure and reports which (a
+    library fixed point iterates on through a diverged equilibrium or a failed QP and
+    returns no inner status). Measured (benchmarks/optimistix_equilibrium.py, the nine gazes
+    of 25 PD exotropia vmapped, 2-core machine): compile 5.9-6.4 s against 5.9-9.3 s, warm
+    0.7-0.95 ms against 0.67-0.72 ms, the same gaze to 2e-11 rad."""
     s = healthy.side
     eq0 = equilibrium_without_tangent(command, eye, start)
     converged = jnp.int32(int(Status.CONVERGED))
