@@ -449,8 +449,9 @@ class EyeInVersion:
 def eye_in_version(e: EyeInVersion, h, v, cache: InnervationCache):
     """(eye Fick angles (n, 3) rad clinical signs, targets (n, 3, 3), largest QP residual
     N·m) of eye ``e`` at head-referenced gazes (deg): its command by
-    :func:`eye_command`, with, under the "position" rule, the cyclovertical share iterated
-    to the eye's own orbital position (:mod:`pineye.model.innervation`)."""
+    :func:`eye_command`, with, under the "position" rule, the cyclovertical share solved
+    to the eye's own orbital position (:func:`own_position_angles`, the fixed point of
+    :func:`own_position_gaze`; :mod:`pineye.model.innervation`)."""
     start, acts, targets, residual = eye_command(e, h, v, cache)
     if (e.command_rule == "gaze" or e.offset_kind == "constant"
             or not (e.offset_deg or e.vertical_offset_deg)):  # only a comitant eye's offset
