@@ -308,31 +308,36 @@ def own_position_gaze(healthy, eye, alpha, tone, command, start, elevation_rad) 
     of 25 PD exotropia vmapped, 2-core machine): compile 5.9-6.4 s against 5.9-9.3 s, warm
     0.7-0.95 ms against 0.67-0.72 ms, the same gaze to 2e-11 rad."""
     s = healthy.side
-    eq0 = equilibrium_without_tangent(command, eye, start)
     converged = jnp.int32(int(Status.CONVERGED))
 
     def cond(state):
         _, angles, k, step, eq_status, qp_ok, _ = state
         return (~(step <= TOLERANCES.own_position_rad)
-                & (k < TOLERANCES.own_position_max_iterations)
+                & (k <= TOLERANCES.own_position_max_iterations)
                 & (eq_status == converged) & qp_ok & jnp.all(jnp.isfinite(angles)))
 
     def body(state):
+        # One evaluation site: pass 0 is R_0 (the command itself from ``start``; the QP it
+        # also evaluates is discarded), pass n > 0 the step to R_n; a second copy of the
+        # equilibrium for R_0 before the loop would double the compiled program.
         R, angles, k, _, _, qp_ok, worst = state
+        first = k == 0
         Ro = listing_rotation_array(angles[0], elevation_rad, s)
         A, b, own, own_ok, _ = gaze_activations(healthy, alpha, tone, Ro)
-        e = equilibrium_without_tangent(composed_command(command, own), eye, Ro)
+        e = equilibrium_without_tangent(jnp.where(first, command, composed_command(command, own)),
+                                        eye, jnp.where(first, start, Ro))
         moved = clinical_fick(e.rotation, s)
-        return (e.rotation, moved, k + 1, jnp.max(jnp.abs(moved - angles)), e.status,
-                qp_ok & own_ok, jnp.maximum(worst, jnp.max(jnp.abs(A @ own + b))))
+        step = jnp.where(first, jnp.inf, jnp.max(jnp.abs(moved - angles)))
+        worst = jnp.where(first, worst, jnp.maximum(worst, jnp.max(jnp.abs(A @ own + b))))
+        return e.rotation, moved, k + 1, step, e.status, qp_ok & (own_ok | first), worst
 
-    init = (eq0.rotation, clinical_fick(eq0.rotation, s), jnp.asarray(0, dtype=jnp.int32),
-            jnp.asarray(jnp.inf), eq0.status, jnp.asarray(True), jnp.asarray(0.0))
+    init = (start, clinical_fick(start, s), jnp.asarray(0, dtype=jnp.int32),
+            jnp.asarray(jnp.inf), converged, jnp.asarray(True), jnp.asarray(0.0))
     R, angles, k, step, eq_status, qp_ok, worst = jax.lax.while_loop(cond, body, init)
     status = first_status((~jnp.all(jnp.isfinite(angles)), Status.DIVERGED),
                           ((eq_status != converged) | ~qp_ok, Status.INNER_FAILED),
                           (~(step <= TOLERANCES.own_position_rad), Status.MAX_ITERATIONS))
-    return SolverResult(R, status, k, step, OwnPositionInfo(angles, eq_status, qp_ok, worst))
+    return SolverResult(R, status, k - 1, step, OwnPositionInfo(angles, eq_status, qp_ok, worst))
 
 
 #: :func:`own_position_gaze` over a batch of gazes (command, start, elevation: leading axis)
