@@ -79,10 +79,11 @@ def _newton(activations, patient, R0, tolerance=TORQUE_TOLERANCE_NM):
     steps are those of that loop. Own loop rather than optimistix.Newton: the step is a
     rotation (exp map, orthonormalised) with a trust cap, and J at the answer is both the
     stability test and the implicit gradient's. Measured against optimistix.Newton on the
-    rotation vector (benchmarks/optimistix_equilibrium.py, one process, 2-core machine): it
-    compiles 0.1-0.5 s sooner (2.5 s against 2.6-2.9 s), runs warm in the same time within
-    the machine's noise (0.14-0.19 ms against 0.12-0.33 ms), to the same R (3e-16): no
-    speed to gain from the library, and its root-find would not return J."""
+    rotation vector (benchmarks/optimistix_equilibrium.py, one process each, six runs on a
+    shared 2-core machine): it compiles as fast or sooner (1.5-4.5 s against 1.8-5.5 s, never
+    slower in the same run), runs warm in the same time within the machine's noise
+    (0.14-0.32 ms against 0.12-0.35 ms), to the same R (3e-16): no speed to gain from the
+    library, and its root-find would not return J."""
 
     def cond(state):
         return ~state[4]

@@ -305,8 +305,10 @@ def own_position_gaze(healthy, eye, alpha, tone, command, start, elevation_rad) 
     the iterate the map reads): the loop stops at an inner failure and reports which (a
     library fixed point iterates on through a diverged equilibrium or a failed QP and
     returns no inner status). Measured (benchmarks/optimistix_equilibrium.py, the nine gazes
-    of 25 PD exotropia vmapped, 2-core machine): compile 5.9-6.4 s against 5.9-9.3 s, warm
-    0.7-0.95 ms against 0.67-0.72 ms, the same gaze to 2e-11 rad."""
+    of 25 PD exotropia vmapped, one process each, shared 2-core machine): it compiles in about
+    two thirds of the library's time (10.1-10.6 s against 15.4-16.2 s in three runs; equal
+    in one earlier run), runs warm in the same time within noise (1.4-2.1 ms against
+    1.5 ms), to the same gaze (2e-11 rad)."""
     s = healthy.side
     converged = jnp.int32(int(Status.CONVERGED))
 
