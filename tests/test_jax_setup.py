@@ -50,3 +50,17 @@ def test_flag_appended_to_other_flags():
                                    "--xla_cpu_use_fusion_emitters=false"])
 def test_callers_choice_kept(given):
     assert _flags_after_import(given) == given
+
+
+def test_callers_flags_recorded():
+    """What the process had before pineye.model (a reference benchmark's child runs in it)."""
+    probe = "import pineye.model as m; print(repr(m.CALLERS_XLA_FLAGS))"
+    for given, expected in ((None, "None"), ("--xla_cpu_enable_fast_math=false",
+                                             "'--xla_cpu_enable_fast_math=false'")):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        if given is not None:
+            env["XLA_FLAGS"] = given
+        r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                           env=env, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == expected

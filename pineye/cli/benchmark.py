@@ -275,9 +275,15 @@ def measure_serve(env: dict) -> float:
 
 def measure_reference(python: str, argv: list[str]) -> dict:
     """The reference code's own benchmark (``python -m pineye bench --json`` of the
-    interpreter whose environment holds it), run with the same sizes in this run; its JSON."""
+    interpreter whose environment holds it), run with the same sizes in this run; its JSON.
+    It runs in the caller's environment: XLA_FLAGS as they were before :mod:`pineye.model`
+    added its flag (the reference code makes its own choice of XLA flags)."""
+    from pineye.model import CALLERS_XLA_FLAGS
+
     code = "import sys; from pineye.cli import main; sys.exit(main(sys.argv[1:]))"
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "XLA_FLAGS")}
+    if CALLERS_XLA_FLAGS is not None:
+        env["XLA_FLAGS"] = CALLERS_XLA_FLAGS
     proc = subprocess.run([python, "-c", code, "bench", *argv, "--json"], env=env,
                           capture_output=True, text=True, cwd=tempfile.gettempdir())
     if proc.returncode != 0:

@@ -22,6 +22,9 @@ from importlib import metadata
 
 FUSION_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
 FLAG_JAXLIB_RELEASES = ("0.10.",)  # the jaxlib releases whose XLA this flag was measured on
+#: XLA_FLAGS as the process had it before this module (None: unset), for a child process
+#: that should run in the caller's environment (``pineye bench --reference``)
+CALLERS_XLA_FLAGS = os.environ.get("XLA_FLAGS")
 
 
 def _set_xla_flags() -> None:
