@@ -8,7 +8,7 @@ the switch is made before any exists (it is process-wide, as JAX's configuration
 ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS``: XLA then compiles fused loops with
 its classic elemental emitter rather than the MLIR fusion emitters. For pineye's programs
 (small vectors, many nested while loops: the plan program holds the activation QP, the
-pathology and recession fits and six equilibria) that compiles in about a third less CPU time,
+pathology and recession fits and six equilibria) that compiles in about a fifth less CPU time,
 the compiled plan runs faster and a fresh process peaks at about half the memory, with the
 same numbers (``benchmarks/regression.py`` agrees on every value); ``pineye bench`` measures
 it. The flag is set only where it was measured (jaxlib 0.10: XLA rejects a flag it does not
