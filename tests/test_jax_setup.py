@@ -22,14 +22,19 @@ PROBE = (
 )
 
 
-def _flags_after_import(xla_flags: str | None) -> str:
+def _run(code: str, xla_flags: str | None) -> str:
+    """What ``code`` prints in a fresh Python whose XLA_FLAGS are ``xla_flags`` (None: unset)."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     if xla_flags is not None:
         env["XLA_FLAGS"] = xla_flags
-    r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     return r.stdout.strip()
+
+
+def _flags_after_import(xla_flags: str | None) -> str:
+    return _run(PROBE, xla_flags)
 
 
 MEASURED = metadata.version("jaxlib").startswith(FLAG_JAXLIB_RELEASES)
@@ -57,10 +62,4 @@ def test_callers_flags_recorded():
     probe = "import pineye.model as m; print(repr(m.CALLERS_XLA_FLAGS))"
     for given, expected in ((None, "None"), ("--xla_cpu_enable_fast_math=false",
                                              "'--xla_cpu_enable_fast_math=false'")):
-        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-        if given is not None:
-            env["XLA_FLAGS"] = given
-        r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                           env=env, timeout=120)
-        assert r.returncode == 0, r.stderr
-        assert r.stdout.strip() == expected
+        assert _run(probe, given) == expected

@@ -228,6 +228,18 @@ def _eye_gaze_angles_one_by_one(targets, activations, patient):
     return np.stack(eyes), np.stack(tgts), np.array(oks)
 
 
+def gaze_batches(*arrays):
+    """The arrays (each with the gazes on its leading axis, n) in chunks of GAZE_BATCH, the
+    last padded by repeating its last gaze, so that every compiled call has one batch shape;
+    the caller keeps the first n results."""
+    arrays = [np.asarray(x, dtype=float) for x in arrays]
+    pad = (-arrays[0].shape[0]) % GAZE_BATCH
+    if pad:
+        arrays = [np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) for x in arrays]
+    for k in range(0, arrays[0].shape[0], GAZE_BATCH):
+        yield tuple(jnp.asarray(x[k:k + GAZE_BATCH]) for x in arrays)
+
+
 def eye_gaze_angles(targets, activations, patient, what: str = "eye",
                     batched: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(eye, target) Fick angles (n, 3) in rad, clinical signs, for n target rotations
@@ -242,14 +254,9 @@ def eye_gaze_angles(targets, activations, patient, what: str = "eye",
     if not batched:
         eye, tgt, ok = _eye_gaze_angles_one_by_one(targets, activations, patient)
         return _checked(eye, tgt, ok, what)
-    pad = (-n) % GAZE_BATCH
-    if pad:  # repeat the last gaze so that every call has the compiled batch shape
-        targets = np.concatenate([targets, np.repeat(targets[-1:], pad, axis=0)])
-        activations = np.concatenate([activations, np.repeat(activations[-1:], pad, axis=0)])
     eyes, tgts, oks = [], [], []
-    for k in range(0, targets.shape[0], GAZE_BATCH):
-        e, t, ok, _ = _gaze_batch(jnp.asarray(targets[k:k + GAZE_BATCH]),
-                                  jnp.asarray(activations[k:k + GAZE_BATCH]), patient)
+    for batch_targets, batch_activations in gaze_batches(targets, activations):
+        e, t, ok, _ = _gaze_batch(batch_targets, batch_activations, patient)
         eyes.append(np.asarray(e))
         tgts.append(np.asarray(t))
         oks.append(np.asarray(ok))
@@ -355,20 +362,11 @@ def own_position_angles(e, commands, starts, elevation_rad, alpha: float, tone: 
     own-position QPs left. Solved in batches of GAZE_BATCH (padded); raises
     :class:`~pineye.errors.NoSolutionError` carrying the status of a gaze without an answer
     (the inner equilibrium's for a gaze with no stable equilibrium)."""
-    commands = np.asarray(commands, dtype=float)
-    starts = np.asarray(starts, dtype=float)
     elevation_rad = np.asarray(elevation_rad, dtype=float)
-    n = commands.shape[0]
-    pad = (-n) % GAZE_BATCH
-    if pad:  # repeat the last gaze so that every call has the compiled batch shape
-        commands, starts, elevation_rad = (np.concatenate([x, np.repeat(x[-1:], pad, axis=0)])
-                                           for x in (commands, starts, elevation_rad))
-    parts = []
-    for k in range(0, commands.shape[0], GAZE_BATCH):
-        batch = slice(k, k + GAZE_BATCH)
-        parts.append(jax.device_get(own_position_batch(
-            e.healthy, e.eye, jnp.asarray(alpha), jnp.asarray(tone), jnp.asarray(commands[batch]),
-            jnp.asarray(starts[batch]), jnp.asarray(elevation_rad[batch]))))
+    n = elevation_rad.shape[0]
+    parts = [jax.device_get(own_position_batch(e.healthy, e.eye, jnp.asarray(alpha),
+                                               jnp.asarray(tone), *batch))
+             for batch in gaze_batches(commands, starts, elevation_rad)]
     status = np.concatenate([np.asarray(r.status) for r in parts])[:n]
     angles = np.concatenate([np.asarray(r.fick_rad) for r in parts])[:n]
     if np.any(status != int(Status.CONVERGED)):
