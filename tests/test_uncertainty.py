@@ -234,3 +234,37 @@ def test_eso_tornado_has_the_gradient_column():
     for b in large:
         half = 0.5 * (b.high_delta_mm - b.low_delta_mm)
         assert b.gradient_mm == pytest.approx(half, rel=0.1), b.parameter
+
+
+def test_simulated_doses_are_the_shown_ones_padded_to_one_shape():
+    shown = uncertainty.candidate_doses(9.5, 10.0, 1.0)
+    padded = uncertainty.simulated_doses(shown, 10.0, 1.0)
+    # the default window (2.5 mm) holds 11 grid doses: every smaller window has that shape
+    assert list(padded) == [8.5, 9.0, 9.5, 10.0] + [10.0] * 7
+    assert len(uncertainty.simulated_doses(uncertainty.candidate_doses(5.0, 10.0, 0.0),
+                                           10.0, 0.0)) == 11
+    assert len(uncertainty.simulated_doses(uncertainty.candidate_doses(5.0, 10.0, 4.0),
+                                           10.0, 4.0)) == 17
+    every = uncertainty.candidate_doses(5.0, 10.0, None)
+    assert list(uncertainty.simulated_doses(every, 10.0, None)) == list(every)
+    # never more doses than the grid holds up to the cap
+    assert len(uncertainty.simulated_doses(uncertainty.candidate_doses(1.0, 2.0, 2.5),
+                                           2.0, 2.5)) == 4
+
+
+def test_window_rows_are_the_rows_of_every_dose(result):
+    """Simulating only the window's doses (padded) gives the rows that simulating every grid
+    dose gives, and the same sampled r* (each draw's fit started elsewhere)."""
+    every = uncertainty.dose_uncertainty(25.0, "exo", draws=DRAWS, seed=1, window_mm=None,
+                                         gradient=False)
+    assert len(every.options) > len(result.options)
+    for o in result.options:
+        e = every.option(o.recession_mm)
+        for name in ("mean_pd", "sd_pd", "q05_pd", "q95_pd", "nominal_residual_pd"):
+            assert getattr(o, name) == pytest.approx(getattr(e, name), abs=1e-5), name
+        assert (o.p_within_5, o.p_within_10, o.n_no_equilibrium) == (
+            e.p_within_5, e.p_within_10, e.n_no_equilibrium)
+    assert result.recession_mean_sampled_mm == pytest.approx(every.recession_mean_sampled_mm,
+                                                             abs=1e-6)
+    assert result.recession_sd_sampled_mm == pytest.approx(every.recession_sd_sampled_mm,
+                                                           abs=1e-6)

@@ -483,16 +483,18 @@ def _torque_costs(n: int = 1000, repeats: int = 20) -> dict:
 
 def measure_uncertainty(draws: int, seed: int = 0, repeats: int = 3) -> dict:
     """Wall times (s) of :func:`dose_uncertainty` for 25 PD exotropia on the bundled eye
-    (the plan's default pathology): the first call (JIT compilation included), then the
-    median of ``repeats`` warm calls with the default window and with every grid dose (0.5 mm
-    to the cap), each with its CPU time (s, this process; less sensitive than the wall time
+    (the plan's default pathology): the first call with the default window (JIT compilation
+    included), then the median of ``repeats`` warm calls with the default window and with
+    every grid dose (0.5 mm to the cap, compiled by one call before), each with its CPU time (s, this process; less sensitive than the wall time
     to other processes) and the 1-minute load average before it."""
     from pineye.surgery.uncertainty import DEFAULT_WINDOW_MM, dose_uncertainty
 
     t0 = time.perf_counter()
-    first = dose_uncertainty(25.0, "exo", draws=draws, seed=seed, window_mm=None)
+    first = dose_uncertainty(25.0, "exo", draws=draws, seed=seed)
     first_s = time.perf_counter() - t0
     out = {"draws": draws, "first_call_s": first_s, "pathology": first.pathology}
+    # every grid dose is another array shape: compiled here, before its warm calls
+    dose_uncertainty(25.0, "exo", draws=draws, seed=seed, window_mm=None, gradient=False)
     for name, window in (("window", DEFAULT_WINDOW_MM), ("all_doses", None)):
         load = os.getloadavg()[0]
         runs, cpu = [], []

@@ -143,7 +143,7 @@ def check_dose_response(pm: PatientModel, act, result: Plan, pathology: str, *, 
             bound=result.recession_mm)
 
 
-def _run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, tone,
+def run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, tone,
                       extra_mm=(0.0, 0.0)):
     """(the program's result on the host, the pathology it explained) of
     :func:`pineye.surgery.planner.plan_program`, or (result, None) when a QP failed its KKT
@@ -196,7 +196,7 @@ def plan_compiled(pm: PatientModel, muscle: str, kind: str, deviation_pd: float,
     Inputs checked (as :func:`plan` checks them)."""
     t_start = time.perf_counter() if t_start is None else t_start
     t0 = time.perf_counter()
-    out, path = _run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, tone)
+    out, path = run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, tone)
     t1 = time.perf_counter()
     if path is None:
         return None
@@ -330,7 +330,7 @@ def simulate(recession_mm: float, deviation_pd: float, kind: str = "exo", *,
     mask = MUSCLE_MASKS[muscle]
     path = None
     if solver == "proxsuite":  # the compiled planner's pathology and what-if (as plan's)
-        out, path = _run_plan_program(pm, muscle, kind, float(deviation_pd), cap, pathology,
+        out, path = run_plan_program(pm, muscle, kind, float(deviation_pd), cap, pathology,
                                       alpha, tone, (0.0, r))
         if path is not None:  # 'before': the unoperated eye under its own command
             pick = np.array([5, 4])

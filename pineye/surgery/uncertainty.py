@@ -45,21 +45,23 @@ counts) go to the larger P(|dev| <= 5 PD), then to the option nearest the nomina
 
 **Candidates.** The grid values within ``window_mm`` (default 2.5 mm, 11 options) of the
 nominal option, from 0.5 mm up to the cap; ``window_mm=None`` takes every grid value from
-0.5 mm to the cap. Every grid dose is simulated either way (one compiled shape per cap; the
-window only selects the rows shown).
+0.5 mm to the cap. Only those doses are simulated, padded by repeating the last one to the
+most the default window holds (:func:`simulated_doses`: one compiled shape for every window
+up to the default one); each draw's exact r* starts from where its simulated deviation
+crosses zero, or from the secant through them where it does not cross within the window.
 
 **Gradients.** Beside the sampled spread of r* (each draw's own exact r*, from the batched
 recession fit), the first-order spread from the implicit derivatives
 :math:`\partial r^*/\partial\theta_j` at the nominal eye, for the plan's pathology, all
-six from one reverse pass (:func:`recession_gradient`): :math:`\sigma_{lin} =
+six at once (:func:`recession_gradient`): :math:`\sigma_{lin} =
 \sqrt{\sum_j (\partial r^*/\partial \theta_j\, \sigma_j)^2}`. The chain is: the command
 (the box-QP solution of the activation QP — at primary gaze, or, comitant, at abduction
 delta — a Cholesky solve on the free muscles, differentiable in closed form), the
 pathology :math:`D(x, \theta) = D_{meas}` (x the force ratio or the offset delta) and the
 recession's :math:`D_{post}(r, x, \theta) = 0` (the post-operative horizontal deviation at
-primary gaze, which the recession fit zeroes), each differentiated by the implicit function
-theorem — written as one Newton step from the converged solution, whose first derivative
-is the implicit one, so no loop is differentiated.
+primary gaze, which the recession fit zeroes), both differentiated by the implicit function
+theorem in forward mode from the converged nominal solution
+(:func:`_implicit_recession_gradient`), so no loop is differentiated.
 
 This module computes; :mod:`pineye.clinical.uncertainty` presents (the table as text, the
 probability figure), and ``pineye bench`` times it.
@@ -128,7 +130,6 @@ def _postop_one(sick, activations, mask, insertion, ant_mask, resection_m, R0):
 _postop_draws = jax.vmap(_postop_one, in_axes=(0, 0, None, 0, None, None, 0))
 
 
-@jax.jit
 def _batched_postop(sick, activations, mask, doses_m, ant_mask, resection_m):
     """(n, k) deviations and ok flags: the doses (ascending; their insertions along one
     path per eye, insertions.recession_path) one after another (lax.scan), each vmapped
@@ -147,10 +148,26 @@ def _batched_postop(sick, activations, mask, doses_m, ant_mask, resection_m):
     return h.T, ok.T
 
 
+@jax.jit
+def _postop_with_nominal(nominal, drawn, nominal_activations, activations, mask, doses_m,
+                         ant_mask, resection_m):
+    """:func:`_batched_postop` of the nominal eye (one Patient) and the drawn eyes (stacked)
+    in one call, the nominal eye as lane 0: ((k,) deviations, (k,) ok flags) of the nominal
+    eye and ((n, k), (n, k)) of the draws."""
+    eyes = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), nominal, drawn)
+    acts = jnp.concatenate([nominal_activations[None], activations])
+    h, ok = _batched_postop(eyes, acts, mask, doses_m, ant_mask, resection_m)
+    return h[0], ok[0], h[1:], ok[1:]
+
+
+@jax.jit
 def _zero_crossing_m(h, ok, doses_m):
     """Per draw, the dose (m) where the simulated deviation h (n, k) crosses zero, linearly
-    interpolated between the grid doses (ascending) that bracket it; the nearest end of the
-    grid where it does not cross. A start for the exact recession fit, not a result."""
+    interpolated between the simulated doses (ascending, a dose may repeat) that bracket it;
+    where it does not cross within them, the secant through the first and last dose,
+    extended (the deviation is near-linear in the dose over a few mm) and kept in
+    RECESSION_SEARCH_RANGE_M; the nearer end where either end has no equilibrium. A start
+    for the exact recession fit, not a result."""
     h = jnp.where(ok, h, jnp.nan)
     cross = (h[:, :-1] * h[:, 1:] <= 0.0) & jnp.isfinite(h[:, :-1]) & jnp.isfinite(h[:, 1:])
     j = jnp.argmax(cross, axis=1)
@@ -158,12 +175,18 @@ def _zero_crossing_m(h, ok, doses_m):
     h0, h1 = h[rows, j], h[rows, j + 1]
     t = jnp.clip(h0 / jnp.where(h0 == h1, 1.0, h0 - h1), 0.0, 1.0)
     inside = doses_m[j] + t * (doses_m[j + 1] - doses_m[j])
-    # not crossing: still deviating the same way at the cap (start there) or already over
-    # the other way at the smallest dose (start at zero)
-    same_way = jnp.nan_to_num(h[:, -1] * h[:, 0], nan=1.0) > 0.0
-    outside = jnp.where(jnp.abs(jnp.nan_to_num(h[:, -1], nan=1.0))
-                        < jnp.abs(jnp.nan_to_num(h[:, 0], nan=1.0)), doses_m[-1], 0.0)
-    return jnp.where(jnp.any(cross, axis=1), inside, jnp.where(same_way, outside, 0.0))
+    first, last = h[:, 0], h[:, -1]
+    secant_ok = jnp.isfinite(first) & jnp.isfinite(last) & (first != last)
+    secant = doses_m[-1] - last * (doses_m[-1] - doses_m[0]) / jnp.where(secant_ok,
+                                                                        last - first, 1.0)
+    secant = jnp.clip(secant, RECESSION_SEARCH_RANGE_M[0], RECESSION_SEARCH_RANGE_M[1])
+    # without the secant: still deviating the same way at the top (start there) or already
+    # over the other way at the smallest dose (start at zero)
+    same_way = jnp.nan_to_num(last * first, nan=1.0) > 0.0
+    nearer = jnp.where(jnp.abs(jnp.nan_to_num(last, nan=1.0))
+                       < jnp.abs(jnp.nan_to_num(first, nan=1.0)), doses_m[-1], 0.0)
+    outside = jnp.where(secant_ok, secant, jnp.where(same_way, nearer, 0.0))
+    return jnp.where(jnp.any(cross, axis=1), inside, outside)
 
 
 # |D(r*)| of each draw's r*: 1e-9 rad puts r* within ~2e-8 mm (dD/dr ~ 0.06 rad/mm), far
@@ -377,6 +400,21 @@ def candidate_doses(nominal_mm: float, cap_mm: float, window_mm=DEFAULT_WINDOW_M
     return np.arange(k0, k1 + 1) * GRID_MM
 
 
+def simulated_doses(shown_mm: np.ndarray, cap_mm: float, window_mm=DEFAULT_WINDOW_MM) -> np.ndarray:
+    """The doses (mm, ascending) simulated on every drawn eye for the options ``shown_mm``
+    (:func:`candidate_doses`): those, the last repeated up to the most the default window
+    (or ``window_mm``, where larger) holds on the grid, and never more than the grid holds up
+    to the cap: one array shape, so one compiled program, for every window up to the
+    default one."""
+    def held(w):  # grid doses a window of w (mm) around a grid dose holds
+        return math.floor(2.0 * float(w) / GRID_MM + 1e-9) + 1
+
+    every = candidate_doses(GRID_MM, cap_mm, None).size
+    size = every if window_mm is None else min(every, max(held(window_mm),
+                                                          held(DEFAULT_WINDOW_MM)))
+    return np.concatenate([shown_mm, np.full(size - shown_mm.size, shown_mm[-1])])
+
+
 def check_draws(draws, seed) -> tuple[int, int]:
     try:
         n, s = int(draws), int(seed)
@@ -449,16 +487,27 @@ def _setting(deviation_pd, kind, patient, pathology, procedure, alpha, tone, cal
 
 
 def _nominal(st: _Setting, resection_mm: float = 0.0):
-    """(PathologyModel, r* mm) of the nominal eye for one eye's share, by the plan's own
-    functions (stepwise.explain_deviation, the jitted recession fit)."""
+    """(PathologyModel, r* mm, the eye with its pathology) of the nominal eye for one eye's
+    share: the plan's own program (:func:`pineye.surgery.planning.run_plan_program`, the
+    compiled planner, so r* is the plan's), or the host pipeline with proxsuite
+    (stepwise.explain_deviation and the jitted recession fit) where a QP of that program
+    fails its KKT test in JAX or the antagonist is resected first (recess-resect)."""
+    from .planning import run_plan_program
     from .stepwise import explain_deviation, healthy_activations
 
-    act = healthy_activations(st.pm, alpha=st.alpha, tone=st.tone).activations
-    path = explain_deviation(st.pm, act, st.muscle, st.kind, st.target_pd, st.pathology,
-                             alpha=st.alpha, tone=st.tone, solver="proxsuite")
+    rec = path = None
+    if resection_mm == 0.0:
+        out, path = run_plan_program(st.pm, st.muscle, st.kind, st.target_pd, st.cap_mm,
+                                     st.pathology, st.alpha, st.tone)
+        rec = out.recession
+    if path is None:
+        act = healthy_activations(st.pm, alpha=st.alpha, tone=st.tone).activations
+        path = explain_deviation(st.pm, act, st.muscle, st.kind, st.target_pd, st.pathology,
+                                 alpha=st.alpha, tone=st.tone, solver="proxsuite")
     sick = with_force_ratio(st.pm.patient, jnp.asarray(path.pathology_mask), path.force_ratio)
-    rec = jit_fit_recession(resected(sick, st.ant_mask, resection_mm * MM),
-                            jnp.asarray(path.activations), st.op_mask)
+    if rec is None:
+        rec = jit_fit_recession(resected(sick, st.ant_mask, resection_mm * MM),
+                                jnp.asarray(path.activations), st.op_mask)
     r_mm, why = read_recession_fit(rec)
     if why is not None:
         raise NoSolutionError(f"{st.muscle} recession for {st.target_pd:g} PD in this eye: {why}",
@@ -506,11 +555,12 @@ def draw_eyes(st: _Setting, n: int, seed: int, sd=None) -> DrawnEyes:
     t0 = time.perf_counter()
     cohort = batch.virtual_patients(st.pm.patient, n, kind=st.kind, seed=seed,
                                     deviation_range_pd=(st.deviation_pd, st.deviation_pd), sd=sd)
-    targets = jnp.full(n, st.target_rad)
-    times = {}
+    targets = np.full(n, st.target_rad)
     physical = np.asarray(cohort.physical)
-    if st.pathology == "comitant":
-        t1 = time.perf_counter()
+    t_drawn = time.perf_counter()
+    times = {"draws": t_drawn - t0}  # the cohort and its physical checks
+    if st.pathology == "comitant":  # the QPs inside the comitant fit
+        t1 = t_drawn
         fit = batch.ready(batch.batched_fit_comitant(cohort.patients, st.alpha, st.tone, targets))
         act_ok, fitted = np.asarray(fit.qp_ok), np.asarray(fit.converged)
         acts, sick, param = fit.activations, cohort.patients, np.asarray(fit.offset_rad)
@@ -528,7 +578,9 @@ def draw_eyes(st: _Setting, n: int, seed: int, sd=None) -> DrawnEyes:
         param = np.asarray(fit.force_ratio)
         unoperated = acts
     t2 = time.perf_counter()
-    times["activations"], times["pathology"] = t1 - t0, t2 - t1
+    if st.pathology != "comitant":
+        times["activations"] = t1 - t_drawn
+    times["pathology"] = t2 - t1
     dropped = {"non_physical": int(np.sum(~physical)),
                "activation_failed": int(np.sum(physical & ~act_ok)),
                "no_pathology": int(np.sum(physical & act_ok & ~fitted))}
@@ -545,8 +597,8 @@ def _relative_pd(h_rad, eyes: int):
 def recession_gradient(pm, kind: str, deviation_pd: float, *, alpha=DEFAULT_ALPHA, tone=None,
                        pathology: str = DEFAULT_PATHOLOGY, nominal=None,
                        resection_mm: float = 0.0) -> dict:
-    """dr*/dtheta (mm per SD) of each sampled parameter at the nominal eye, one reverse pass,
-    for the pathology ``pathology`` explaining ``deviation_pd`` (PD) in this eye (the r* of
+    """dr*/dtheta (mm per SD) of each sampled parameter at the nominal eye (the implicit
+    function theorem in forward mode, :func:`_implicit_recession_gradient`), for the pathology ``pathology`` explaining ``deviation_pd`` (PD) in this eye (the r* of
     an antagonist already resected by ``resection_mm``).
 
     Returns {parameter: mm per 1 SD}. ``nominal``: (pathology parameter — the comitant
@@ -619,11 +671,15 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
     if r_rr is not None:
         r_mm = r_rr
     nominal_opt = on_grid(r_mm, cap) if opt_rr is None else opt_rr
-    every = candidate_doses(GRID_MM, cap, None)  # one shape per cap: one compilation
-    if every.size == 0:
+    if candidate_doses(GRID_MM, cap, None).size == 0:
         raise NoSolutionError(f"no 0.5 mm grid dose lies within the {cap:g} mm cap",
                               status=Status.INFEASIBLE, solver="uncertainty", value=r_mm, bound=cap)
-    shown = np.isin(every, candidate_doses(nominal_opt, cap, window_mm))
+    shown_mm = candidate_doses(nominal_opt, cap, window_mm)
+    if shown_mm.size == 0:
+        raise NoSolutionError(f"no 0.5 mm grid dose lies within {window_mm:g} mm of the "
+                              f"plan's {nominal_opt:g} mm", status=Status.INFEASIBLE,
+                              solver="uncertainty", value=nominal_opt, bound=cap)
+    every = simulated_doses(shown_mm, cap, window_mm)  # the shown ones, padded: one shape
     doses_j = jnp.asarray(every * MM)
     s_m = jnp.asarray(resection_mm * MM)
     t0 = time.perf_counter()
@@ -634,11 +690,10 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
     t2 = time.perf_counter()
     # every dose on the nominal eye and the drawn ones in one call (the nominal eye first:
     # one program for both, not one for a batch of one)
-    eyes = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), nominal_sick, drawn.sick)
-    acts = jnp.concatenate([jnp.asarray(path.activations)[None], drawn.activations])
-    h, ok = batch.ready(_batched_postop(eyes, acts, st.op_mask, doses_j, st.ant_mask, s_m))
-    nominal_post = _relative_pd(np.asarray(h)[0], st.eyes)
-    h, ok = h[1:], ok[1:]
+    h0, _, h, ok = batch.ready(_postop_with_nominal(
+        nominal_sick, drawn.sick, jnp.asarray(path.activations), drawn.activations,
+        st.op_mask, doses_j, st.ant_mask, s_m))
+    nominal_post = _relative_pd(np.asarray(h0), st.eyes)
     t3 = time.perf_counter()
     times["doses"] = t3 - t2
     brec = batch.ready(_batched_recession_from(
@@ -656,7 +711,7 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
     post = _relative_pd(h, st.eyes)[valid]  # (n_valid, k), + = exo
     ok = np.asarray(ok)[valid]
     options = []
-    for j in np.flatnonzero(shown):
+    for j in range(shown_mm.size):
         x, good = post[:, j], ok[:, j]
         xs = x[good]
         signed = sign * x  # + = same kind as the pre-operative deviation
