@@ -19,6 +19,16 @@ if "PINEYE_TEST_COMPILE_CACHE" not in os.environ:
     os.environ["PINEYE_TEST_COMPILE_CACHE_OWNER"] = str(os.getpid())
 os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["PINEYE_TEST_COMPILE_CACHE"]
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+# The suite compiles a few hundred programs and runs most of them a few times: it compiles
+# them without LLVM's optimisation passes (XLA's backend level 0; the command line and the
+# benchmarks keep XLA's default). The same operations in the same order, so the same numbers
+# to round-off (benchmarks/regression.py agrees at both levels); measured on
+# tests/test_web_routes.py, the longest file: 184 s of CPU instead of 284 s. A caller's own
+# level in XLA_FLAGS is kept, e.g. XLA_FLAGS=--xla_backend_optimization_level=2 to run the
+# suite as the command line compiles.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = " ".join(
+        f for f in (os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0") if f)
 
 from hypothesis import settings  # noqa: E402
 
