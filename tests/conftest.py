@@ -56,6 +56,21 @@ def pytest_unconfigure(config):
         shutil.rmtree(os.environ["PINEYE_TEST_COMPILE_CACHE"], ignore_errors=True)
 
 
+# The longest files (the longest first, as a parallel run measured them), started first: a
+# parallel run hands out whole files in collection order (--dist loadfile), so a long file
+# collected last would run alone while the other workers wait at the end.
+LONGEST_FILES = ("test_web_routes.py", "test_field_of_gaze.py", "test_notebooks.py",
+                 "test_fuzz.py", "test_uncertainty.py", "test_opensim_default_plant.py",
+                 "test_opensim_oracle.py", "test_batch.py", "test_studies.py", "test_cli.py",
+                 "test_paths.py", "test_planning.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: k for k, name in enumerate(LONGEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files keep
+    # their own order, the other files theirs
+
+
 def pytest_configure(config):
     # A test that must stay long (a whole study, a fresh process) says so; CI runs it, a
     # local run may leave it out with -m "not slow". Nothing is skipped by default.
