@@ -60,7 +60,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .errors import Status
 
@@ -103,6 +105,17 @@ class Tolerances:
 TOLERANCES = Tolerances()
 
 
+def host_readable(x):
+    """``x`` as a NumPy array where it is a concrete JAX array (a result read on the host),
+    else ``x`` itself (a tracer inside jit or vmap, or already NumPy): a test of a status
+    read on the host then runs in NumPy instead of as one more small XLA program (each eager
+    JAX operation is compiled, or read from the compilation cache, once per process: about
+    0.05 s each in a fresh command)."""
+    if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer):
+        return np.asarray(x)
+    return x
+
+
 class SolverResult(NamedTuple):
     """The result of an iterative solve (module docstring): value, status, iterations,
     residual, and the solver's own extras in ``aux``."""
@@ -133,12 +146,13 @@ class SolverResult(NamedTuple):
         """True (array) where the solve met its tolerance with a valid answer: status
         CONVERGED (for an equilibrium: also UNSTABLE, which met its tolerance; use
         ``ok`` or ``stable`` for the stable answer)."""
-        return (self.status == Status.CONVERGED) | (self.status == Status.UNSTABLE)
+        status = host_readable(self.status)
+        return (status == Status.CONVERGED) | (status == Status.UNSTABLE)
 
     @property
     def ok(self):
         """True (array) where status is CONVERGED."""
-        return self.status == Status.CONVERGED
+        return host_readable(self.status) == Status.CONVERGED
 
     def status_of(self) -> Status:
         """The host-side :class:`Status` of an unbatched result."""

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from ..model.plant import net_torque
 from ..model.rotations import exp_so3, fick_from_rotation, hat, orthonormalise
 from ..errors import NoSolutionError, Status
-from ..solving import TOLERANCES, SolverResult, first_status
+from ..solving import TOLERANCES, SolverResult, first_status, host_readable
 
 TORQUE_TOLERANCE_NM = TOLERANCES.torque_nm  # ~1e-11 rad of gaze at ~1e-2 N·m/rad stiffness
 MAX_STEP_RAD = 0.15
@@ -46,7 +46,7 @@ class EquilibriumInfo(NamedTuple):
 
     @property
     def stable(self):
-        return self.max_stiffness_eigenvalue < 0
+        return host_readable(self.max_stiffness_eigenvalue) < 0
 
 
 #: The equilibrium's result type: a :class:`~pineye.solving.SolverResult`.

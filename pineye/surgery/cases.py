@@ -45,7 +45,7 @@ class EyeCase:
 
     @property
     def mask(self):
-        return jnp.eye(6)[MUSCLES.index(self.pathology_muscle or self.muscle)]
+        return np.eye(6)[MUSCLES.index(self.pathology_muscle or self.muscle)]
 
     @property
     def healthy(self) -> Patient:

@@ -42,6 +42,7 @@ import time
 from dataclasses import dataclass, field
 
 import jax.numpy as jnp
+import numpy as np
 
 from ..records import NOT_RECORDED, Record
 from ..solvers.activation import DEFAULT_ALPHA
@@ -186,13 +187,13 @@ def _primary_deviation(case: Case, operations, cache) -> Deviation:
 
 def _fit_recession_mm(eye: Patient, activations, muscle: str):
     """(r* mm, ok, reason): the recession zeroing the primary-gaze torque of ``eye``."""
-    mask = jnp.eye(6)[MUSCLES.index(muscle)]
+    mask = np.eye(6)[MUSCLES.index(muscle)]
     r, why = read_recession_fit(jit_fit_recession(eye, jnp.asarray(activations), mask))
     return r, why is None, why or ""
 
 
 def _chord_mm(patient: Patient, muscle: str, amount_mm: float) -> float:
-    mask = jnp.eye(6)[MUSCLES.index(muscle)]
+    mask = np.eye(6)[MUSCLES.index(muscle)]
     return float(jit_recession_chord(patient, mask, jnp.asarray(amount_mm * MM))) / MM
 
 
@@ -375,7 +376,7 @@ def plan_recess_resect(deviation_pd: float, kind: str = "exo", *, muscle=None, p
     pm = eye.model
     cache = case.cache()
     sick = eye.pathological()
-    ant_mask = jnp.eye(6)[MUSCLES.index(antagonist)]
+    ant_mask = np.eye(6)[MUSCLES.index(antagonist)]
     positions = lateral_positions(lateral_deg)
     candidates = []
     n = int(math.floor(cap_s / GRID_MM + 1e-9))

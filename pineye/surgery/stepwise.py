@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -183,8 +184,9 @@ def explain_deviation(pm: PatientModel, healthy, muscle: str, kind: str, deviati
                     solver="comitant", value=deviation_pd)
             cmd = comitant_command(pm, offset, alpha=alpha, tone=tone, solver=solver)
             iterations += int(cmd.iterations or 0)
-            eq, angles = jit_simulate_recessions(pm.patient, jnp.asarray(cmd.activations), mask,
-                                                 jnp.asarray(1.0), jnp.zeros(1), None)
+            eq, angles = jax.device_get(jit_simulate_recessions(
+                pm.patient, jnp.asarray(cmd.activations), mask, np.float64(1.0), np.zeros(1),
+                None))
             if not (bool(eq.converged[0]) and bool(eq.stable[0])):
                 raise NoSolutionError(
                     f"the comitant command for {deviation_pd:g} PD leaves the eye with no "

@@ -609,15 +609,17 @@ def data_uri(data: bytes, mime: str) -> str:
 
 def warm_up(log=print) -> dict:
     """Compile what a plan page runs (the first plan in a process compiles for seconds):
-    a unilateral plan page, and the two-muscle procedures. Returns the seconds per step."""
+    a unilateral plan page, and the two-muscle procedures; the figures are drawn once, for
+    the first (the same code draws every procedure's). Returns the seconds per step."""
     out = {}
-    for procedure in PROCEDURES:
+    for k, procedure in enumerate(PROCEDURES):
         t0 = time.perf_counter()
         form = {"eye": "right", "direction": "exo", "deviation": "25", "procedure": procedure}
         result = plan_from_form(form)
-        hess_figure(result.hess)
-        if result.dose_response is not None:
-            dose_response_figure(result.dose_response, 25.0, "exo")
+        if k == 0:
+            hess_figure(result.hess)
+            if result.dose_response is not None:
+                dose_response_figure(result.dose_response, 25.0, "exo")
         out[procedure] = time.perf_counter() - t0
         log(f"pineye serve: warm-up, {procedure} plan page compiled in {out[procedure]:.1f} s")
     return out
