@@ -152,28 +152,29 @@ def fit_recession(patient, activations, muscle_mask,
         return dev, slope, eq
 
     def newton_step(state):
-        ph, R0, j, _, _, _ = state
+        ph, R0, j, _, _, _, _ = state
         dev, slope, eq = deviation_and_slope(ph, R0)
         raw = -dev / jnp.where(jnp.abs(slope) > 1e-300, slope, 1e-300)
         max_step = MAX_STEP_M / radius
         new = jnp.clip(ph + jnp.clip(raw, -max_step, max_step), phi_lo, phi_hi)
-        return new, eq.rotation, j + 1, dev, eq.converged, jnp.abs(new - ph)
+        return new, eq.rotation, j + 1, dev, eq.converged, jnp.abs(new - ph), ph
 
     def newton_cond(state):
-        ph, _, j, dev, ok, moved = state
+        _, _, j, dev, ok, moved, _ = state
         return ((jnp.abs(dev) > tolerance_rad) & (moved > STEP_TOLERANCE_M / radius)
                 & (j < TOLERANCES.max_iterations) & ok)
 
-    phi, R_eq, j, _, _, _ = jax.lax.while_loop(
+    # r* is the last point whose equilibrium was solved (its D the residual; the step it
+    # would take next is below the tolerance's slope): no equilibrium after the loop
+    _, _, j, dev, eq_ok, _, phi = jax.lax.while_loop(
         newton_cond, newton_step, (phi, jnp.eye(3), 0, jnp.asarray(jnp.inf), jnp.asarray(True),
-                                   jnp.asarray(jnp.inf)))
-    dev, _, eq = deviation_and_slope(phi, R_eq)
+                                   jnp.asarray(jnp.inf), phi))
     r = arc_length(patient.semi_axes, u, v, phi)
     residual = primary_torque_after(patient, activations, muscle_mask, r)
     off = jnp.abs(dev) > 10 * tolerance_rad
     at_bound = (phi >= phi_hi) | ((phi <= phi_lo) & off)
     status = first_status((~jnp.isfinite(r), Status.DIVERGED), (at_bound, Status.AT_BOUND),
-                          (~eq.converged, Status.INNER_FAILED),
+                          (~eq_ok, Status.INNER_FAILED),
                           (~(size <= STEP_TOLERANCE_M / radius) | off, Status.MAX_ITERATIONS))
     return SolverResult(r, status, k + j, jnp.abs(dev),
                         RecessionFitInfo(residual, at_bound))
