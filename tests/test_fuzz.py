@@ -1324,13 +1324,13 @@ def test_hill_plan_beyond_the_models_range_is_refused(monkeypatch):
 
     r96 = pineye.plan(96.0, "exo", force_law="hill").recession_mm
     assert pineye.plan(100.0, "exo", force_law="hill").recession_mm >= r96 - 1e-6
-    real = planning.simulate_recessions
+    real = planning.dose_response_after
 
     def reversed_response(*args, **kwargs):  # the larger deviation fully corrected, and more
-        return [replace(d, horizontal_pd=-abs(d.horizontal_pd) - 1.0)
-                for d in real(*args, **kwargs)]
+        d = real(*args, **kwargs)
+        return replace(d, horizontal_pd=-abs(d.horizontal_pd) - 1.0)
 
-    monkeypatch.setattr(planning, "simulate_recessions", reversed_response)
+    monkeypatch.setattr(planning, "dose_response_after", reversed_response)
     with pytest.raises(NoSolutionError, match="beyond this model's range") as info:
         pineye.plan(96.0, "exo", force_law="hill")
     assert info.value.solver == "dose_response"

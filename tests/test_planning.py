@@ -201,3 +201,40 @@ def test_closed_form_pathology_slope_equals_autodiff_through_the_equilibrium(pat
         eq = equilibrium(healthy_activations, with_force_ratio(patient, LR, k))
         closed = deviation_slope(eq, healthy_activations, patient, LR, k)
         assert float(closed) == pytest.approx(float(autodiff), rel=1e-10)
+
+
+@pytest.mark.parametrize("kind,deviation_pd,pathology,side", [
+    ("exo", 30.0, "comitant", "right"), ("eso", 45.0, "comitant", "right"),
+    ("exo", 30.0, "comitant", "left"), ("exo", 40.0, "paretic", "right")])
+def test_dose_response_check_by_the_plan_program_is_the_host_pipelines(
+        kind, deviation_pd, pathology, side, patient_model, tmp_path):
+    """A plan beyond the cap checks that one more PD keeps some deviation after its r*: the
+    compiled plan program's what-if gives the host pipeline's Deviation (and its sign)."""
+    from pineye.model import variants
+    from pineye.model.patient import load_patient
+    from pineye.surgery import planning
+    from pineye.surgery.stepwise import (MUSCLE_MASKS, explain_deviation, healthy_activations,
+                                         simulate_recessions)
+
+    if side == "right":
+        pm = patient_model
+    else:
+        path = tmp_path / "left.urdf"
+        variants.write_patient_file(variants.generate_patient(0.0, side="left"), path)
+        pm = load_patient(path)
+    result = plan(deviation_pd, kind, patient=pm, pathology=pathology)
+    assert result.exceeds_cap and result.side == side
+    d2 = deviation_pd + planning.DOSE_RESPONSE_STEP_PD
+    compiled = planning.dose_response_after(pm, None, result, d2, pathology,
+                                            alpha=result.alpha, tone=result.tone,
+                                            solver="proxsuite")
+    act = healthy_activations(pm, alpha=result.alpha, tone=result.tone)
+    path2 = explain_deviation(pm, act.activations, result.muscle, kind, d2, pathology,
+                              alpha=result.alpha, tone=result.tone, solver="proxsuite")
+    host = simulate_recessions(pm, path2.activations, MUSCLE_MASKS[result.muscle],
+                               path2.force_ratio, [result.recession_mm] * 3,
+                               path2.pathology_mask)[0]
+    assert compiled.horizontal_pd == pytest.approx(host.horizontal_pd, abs=1e-6)
+    assert compiled.vertical_pd == pytest.approx(host.vertical_pd, abs=1e-6)
+    sign = 1.0 if kind == "exo" else -1.0
+    assert sign * compiled.horizontal_pd > 0  # the recession still grows with the deviation

@@ -76,8 +76,7 @@ def plan(deviation_pd: float, kind: str = "exo", *, muscle: str | None = None, p
                                 tone=tone, tone_source=tone_source, solver=solver,
                                 t_start=t_start)
     if result.exceeds_cap:  # beyond the cap: is the dose still monotone in the deviation?
-        act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
-        check_dose_response(pm, act, result, pathology, alpha=alpha, tone=tone, solver=solver)
+        check_dose_response(pm, None, result, pathology, alpha=alpha, tone=tone, solver=solver)
     return result
 
 
@@ -104,25 +103,46 @@ def plan_reference(pm: PatientModel, muscle: str, kind: str, deviation_pd: float
 DOSE_RESPONSE_STEP_PD = 1.0
 
 
+def dose_response_after(pm: PatientModel, act, result: Plan, deviation_pd: float,
+                        pathology: str, *, alpha, tone, solver):
+    """The Deviation after the plan's r* (``result.recession_mm``) in the eye whose pathology
+    explains ``deviation_pd`` instead: by the compiled plan program (its two what-if
+    recessions, :func:`run_plan_program`) with proxsuite as the solver, else, or where a QP
+    of it fails its KKT test in JAX, by the host pipeline (``act``: the healthy
+    ActivationResult, solved here when None)."""
+    r = result.recession_mm
+    if solver == "proxsuite":
+        out, path = run_plan_program(pm, result.muscle, result.kind, deviation_pd,
+                                     result.cap_mm, pathology, alpha, tone, extra_mm=(r, r))
+        if path is not None:  # the what-ifs: r*, rounded, capped, the two extras, unoperated
+            return read_simulations(jax.tree.map(lambda x: x[3:5], out.equilibria),
+                                    out.angles_rad[3:5], [r, r])[0]
+    if act is None:
+        act = healthy_activations(pm, alpha=alpha, tone=tone, solver=solver)
+    path = explain_deviation(pm, act.activations, result.muscle, result.kind, deviation_pd,
+                             pathology, alpha=alpha, tone=tone, solver=solver)
+    return simulate_recessions(pm, path.activations, MUSCLE_MASKS[result.muscle],
+                               path.force_ratio, [r] * 3, path.pathology_mask)[0]
+
+
 def check_dose_response(pm: PatientModel, act, result: Plan, pathology: str, *, alpha, tone,
                         solver) -> None:
     """NoSolutionError when the model's recession no longer grows with the deviation at
     ``result``: the eye explained for ``DOSE_RESPONSE_STEP_PD`` more deviation, recessed by
     the plan's r*, must keep some of that deviation (dr*/dD = -G_D / G_r > 0, G the
-    post-operative deviation). Where it does not, the recessed muscle has lost most of its
-    moment arm (its insertion is recessed towards the point where its straight line of pull
-    passes through the globe's centre) and the post-operative position is set by the other
-    muscles' command: the model has no monotone answer there. Checked for plans beyond the
-    cap (the model's large recessions)."""
+    post-operative deviation; :func:`dose_response_after`). Where it does not, the recessed
+    muscle has lost most of its moment arm (its insertion is recessed towards the point where
+    its straight line of pull passes through the globe's centre) and the post-operative
+    position is set by the other muscles' command: the model has no monotone answer there.
+    Checked for plans beyond the cap (the model's large recessions). ``act``: the healthy
+    ActivationResult where the host pipeline needs it (None: solved when needed)."""
     step = DOSE_RESPONSE_STEP_PD
     d2 = result.deviation_pd + step
     if d2 > MAX_DEVIATION_PD:
         d2, step = result.deviation_pd - step, -step
     mask = MUSCLE_MASKS[result.muscle]
-    path2 = explain_deviation(pm, act.activations, result.muscle, result.kind, d2, pathology,
-                              alpha=alpha, tone=tone, solver=solver)
-    after = simulate_recessions(pm, path2.activations, mask, path2.force_ratio,
-                                [result.recession_mm] * 3, path2.pathology_mask)[0]
+    after = dose_response_after(pm, act, result, d2, pathology, alpha=alpha, tone=tone,
+                                solver=solver)
     sign = 1.0 if result.kind == "exo" else -1.0
     if not sign * after.horizontal_pd * step > 0:
         from ..model.insertions import recessed
