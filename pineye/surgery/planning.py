@@ -164,7 +164,7 @@ def check_dose_response(pm: PatientModel, act, result: Plan, pathology: str, *, 
 
 
 def run_plan_program(pm, muscle, kind, deviation_pd, cap, pathology, alpha, tone,
-                      extra_mm=(0.0, 0.0)):
+                     extra_mm=(0.0, 0.0)):
     """(the program's result on the host, the pathology it explained) of
     :func:`pineye.surgery.planner.plan_program`, or (result, None) when a QP failed its KKT
     test in JAX; raises the pathology's NoSolutionError."""
