@@ -485,8 +485,9 @@ def measure_uncertainty(draws: int, seed: int = 0, repeats: int = 3) -> dict:
     """Wall times (s) of :func:`dose_uncertainty` for 25 PD exotropia on the bundled eye
     (the plan's default pathology): the first call with the default window (JIT compilation
     included), then the median of ``repeats`` warm calls with the default window and with
-    every grid dose (0.5 mm to the cap, compiled by one call before), each with its CPU time (s, this process; less sensitive than the wall time
-    to other processes) and the 1-minute load average before it."""
+    every grid dose (0.5 mm to the cap, compiled by one call before), each with its CPU time
+    (s, this process; less sensitive than the wall time to other processes) and the 1-minute
+    load average before it."""
     from pineye.surgery.uncertainty import DEFAULT_WINDOW_MM, dose_uncertainty
 
     t0 = time.perf_counter()

@@ -21,7 +21,7 @@ from .operations import operated_patient
 from .pathology import DEFAULT_PATHOLOGY
 from .arguments import check_pathology_input, resolve_patient
 from .calibrations import default_tone
-from .stepwise import explain_deviation, healthy_activations
+from .stepwise import MUSCLE_MASKS, explain_deviation, healthy_activations
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class EyeCase:
 
     @property
     def mask(self):
-        return np.eye(6)[MUSCLES.index(self.pathology_muscle or self.muscle)]
+        return MUSCLE_MASKS[self.pathology_muscle or self.muscle]
 
     @property
     def healthy(self) -> Patient:

@@ -42,7 +42,6 @@ import time
 from dataclasses import dataclass, field
 
 import jax.numpy as jnp
-import numpy as np
 
 from ..records import NOT_RECORDED, Record
 from ..solvers.activation import DEFAULT_ALPHA
@@ -53,7 +52,7 @@ from .pathology import DEFAULT_PATHOLOGY
 from .kernels import jit_fit_recession, jit_recession_chord, jit_resected
 from .operations import GRID_MM, Operation, on_grid, recession_cap_mm, resection_cap_mm
 from ..model.forcelaw import force_law_name
-from ..model.patient import MUSCLES, Patient
+from ..model.patient import Patient
 from ..model.objective import objective_name
 from ..model.paths import paths_name
 from .arguments import KINDS, check_pathology_input, check_recession_mm, resolve_patient
@@ -62,6 +61,7 @@ from .planning import plan
 from .results import Deviation, MuscleDose, PlanResult
 from ..options import ModelOptions, split_options
 from .recession import read_recession_fit
+from .stepwise import MUSCLE_MASKS
 from ..checks import choice, number, require_finite
 from ..units import MM, rad_from_pd
 from ..errors import InputError, NoSolutionError, Status
@@ -187,13 +187,13 @@ def _primary_deviation(case: Case, operations, cache) -> Deviation:
 
 def _fit_recession_mm(eye: Patient, activations, muscle: str):
     """(r* mm, ok, reason): the recession zeroing the primary-gaze torque of ``eye``."""
-    mask = np.eye(6)[MUSCLES.index(muscle)]
+    mask = MUSCLE_MASKS[muscle]
     r, why = read_recession_fit(jit_fit_recession(eye, jnp.asarray(activations), mask))
     return r, why is None, why or ""
 
 
 def _chord_mm(patient: Patient, muscle: str, amount_mm: float) -> float:
-    mask = np.eye(6)[MUSCLES.index(muscle)]
+    mask = MUSCLE_MASKS[muscle]
     return float(jit_recession_chord(patient, mask, jnp.asarray(amount_mm * MM))) / MM
 
 
@@ -376,7 +376,7 @@ def plan_recess_resect(deviation_pd: float, kind: str = "exo", *, muscle=None, p
     pm = eye.model
     cache = case.cache()
     sick = eye.pathological()
-    ant_mask = np.eye(6)[MUSCLES.index(antagonist)]
+    ant_mask = MUSCLE_MASKS[antagonist]
     positions = lateral_positions(lateral_deg)
     candidates = []
     n = int(math.floor(cap_s / GRID_MM + 1e-9))

@@ -400,7 +400,8 @@ def candidate_doses(nominal_mm: float, cap_mm: float, window_mm=DEFAULT_WINDOW_M
     return np.arange(k0, k1 + 1) * GRID_MM
 
 
-def simulated_doses(shown_mm: np.ndarray, cap_mm: float, window_mm=DEFAULT_WINDOW_MM) -> np.ndarray:
+def simulated_doses(shown_mm: np.ndarray, cap_mm: float,
+                    window_mm=DEFAULT_WINDOW_MM) -> np.ndarray:
     """The doses (mm, ascending) simulated on every drawn eye for the options ``shown_mm``
     (:func:`candidate_doses`): those, the last repeated up to the most the default window
     (or ``window_mm``, where larger) holds on the grid, and never more than the grid holds up
@@ -495,17 +496,20 @@ def _nominal(st: _Setting, resection_mm: float = 0.0):
     from .planning import run_plan_program
     from .stepwise import explain_deviation, healthy_activations
 
-    rec = path = None
+    path = None
     if resection_mm == 0.0:
         out, path = run_plan_program(st.pm, st.muscle, st.kind, st.target_pd, st.cap_mm,
                                      st.pathology, st.alpha, st.tone)
+    if path is not None:
         rec = out.recession
-    if path is None:
+        sick = with_force_ratio(st.pm.patient, jnp.asarray(path.pathology_mask),
+                                path.force_ratio)
+    else:  # the program's answer is not used: its QP failed, or the eye is resected first
         act = healthy_activations(st.pm, alpha=st.alpha, tone=st.tone).activations
         path = explain_deviation(st.pm, act, st.muscle, st.kind, st.target_pd, st.pathology,
                                  alpha=st.alpha, tone=st.tone, solver="proxsuite")
-    sick = with_force_ratio(st.pm.patient, jnp.asarray(path.pathology_mask), path.force_ratio)
-    if rec is None:
+        sick = with_force_ratio(st.pm.patient, jnp.asarray(path.pathology_mask),
+                                path.force_ratio)
         rec = jit_fit_recession(resected(sick, st.ant_mask, resection_mm * MM),
                                 jnp.asarray(path.activations), st.op_mask)
     r_mm, why = read_recession_fit(rec)
@@ -598,8 +602,9 @@ def recession_gradient(pm, kind: str, deviation_pd: float, *, alpha=DEFAULT_ALPH
                        pathology: str = DEFAULT_PATHOLOGY, nominal=None,
                        resection_mm: float = 0.0) -> dict:
     """dr*/dtheta (mm per SD) of each sampled parameter at the nominal eye (the implicit
-    function theorem in forward mode, :func:`_implicit_recession_gradient`), for the pathology ``pathology`` explaining ``deviation_pd`` (PD) in this eye (the r* of
-    an antagonist already resected by ``resection_mm``).
+    function theorem in forward mode, :func:`_implicit_recession_gradient`), for the
+    pathology ``pathology`` explaining ``deviation_pd`` (PD) in this eye (the r* of an
+    antagonist already resected by ``resection_mm``).
 
     Returns {parameter: mm per 1 SD}. ``nominal``: (pathology parameter — the comitant
     offset in rad or the force ratio —, r* in m) of the nominal eye when already computed."""
@@ -679,8 +684,7 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
         raise NoSolutionError(f"no 0.5 mm grid dose lies within {window_mm:g} mm of the "
                               f"plan's {nominal_opt:g} mm", status=Status.INFEASIBLE,
                               solver="uncertainty", value=nominal_opt, bound=cap)
-    every = simulated_doses(shown_mm, cap, window_mm)  # the shown ones, padded: one shape
-    doses_j = jnp.asarray(every * MM)
+    doses_j = jnp.asarray(simulated_doses(shown_mm, cap, window_mm) * MM)  # padded: one shape
     s_m = jnp.asarray(resection_mm * MM)
     t0 = time.perf_counter()
     times["nominal"] = t0 - t_start
@@ -717,7 +721,7 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
         signed = sign * x  # + = same kind as the pre-operative deviation
         q = np.quantile(xs, [0.05, 0.5, 0.95]) if xs.size else [math.nan] * 3
         options.append(DoseOutcome(
-            recession_mm=float(every[j]),
+            recession_mm=float(shown_mm[j]),
             nominal_residual_pd=float(nominal_post[j]),
             mean_pd=float(np.mean(xs)) if xs.size else math.nan,
             sd_pd=float(np.std(xs)) if xs.size else math.nan,
