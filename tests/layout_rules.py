@@ -35,7 +35,7 @@ from pathlib import Path
 # face, which nothing inside may import), "__main__" the ``python -m pineye`` entry.
 RANK = {
     "errors": 0, "version": 0, "data": 0, "choices": 0,
-    "units": 1, "inputs": 1, "records": 1, "arrays": 1, "solving": 1,
+    "units": 1, "inputs": 1, "records": 1, "arrays": 1, "solving": 1, "parallel": 1,
     "checks": 2, "datafiles": 2, "exported": 2,
     "outputs": 3, "options": 3,
     "model": 4,

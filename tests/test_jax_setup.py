@@ -1,6 +1,6 @@
-"""The JAX set-up :mod:`pineye.model` makes on import: float64, and XLA's CPU fusion-emitter
-flag where it was measured (jaxlib 0.10), added to XLA_FLAGS before JAX starts its backend,
-never over a choice the caller made."""
+"""The JAX set-up :mod:`pineye.model` makes on import: float64, XLA's CPU fusion-emitter
+flag where it was measured (jaxlib 0.10) and one CPU device per usable core, added to
+XLA_FLAGS before JAX starts its backend, never over a choice the caller made."""
 
 import os
 import subprocess
@@ -9,7 +9,7 @@ from importlib import metadata
 
 import pytest
 
-from pineye.model import FLAG_JAXLIB_RELEASES, FUSION_EMITTERS_FLAG
+from pineye.model import DEVICE_COUNT_FLAG, FLAG_JAXLIB_RELEASES, FUSION_EMITTERS_FLAG, usable_cores
 
 PROBE = (
     "import os\n"
@@ -38,23 +38,35 @@ def _flags_after_import(xla_flags: str | None) -> str:
 
 
 MEASURED = metadata.version("jaxlib").startswith(FLAG_JAXLIB_RELEASES)
+DEVICES = f"--{DEVICE_COUNT_FLAG}={usable_cores()}"
 
 
-def test_flag_added_where_measured():
-    assert _flags_after_import(None) == (FUSION_EMITTERS_FLAG if MEASURED else "")
+def test_flags_added():
+    assert _flags_after_import(None) == " ".join(
+        ([FUSION_EMITTERS_FLAG] if MEASURED else []) + [DEVICES])
 
 
 @pytest.mark.skipif(not MEASURED, reason="the flag is set only for the jaxlib releases "
                                          "it was measured on")
-def test_flag_appended_to_other_flags():
+def test_flags_appended_to_other_flags():
     assert _flags_after_import("--xla_cpu_enable_fast_math=false") == (
-        "--xla_cpu_enable_fast_math=false " + FUSION_EMITTERS_FLAG)
+        f"--xla_cpu_enable_fast_math=false {FUSION_EMITTERS_FLAG} {DEVICES}")
 
 
 @pytest.mark.parametrize("given", ["--xla_cpu_use_fusion_emitters=true",
                                    "--xla_cpu_use_fusion_emitters=false"])
 def test_callers_choice_kept(given):
-    assert _flags_after_import(given) == given
+    assert _flags_after_import(given) == f"{given} {DEVICES}"
+    both = f"{given} --{DEVICE_COUNT_FLAG}=1"
+    assert _flags_after_import(both) == both
+
+
+def test_one_device_per_core():
+    """The CPU is split into one device per usable core (pineye.parallel splits batches
+    over them); a count the caller gave is kept."""
+    probe = "import pineye.model, jax; print(len(jax.devices('cpu')))"
+    assert _run(probe, None) == str(usable_cores())
+    assert _run(probe, f"--{DEVICE_COUNT_FLAG}=1") == "1"
 
 
 def test_callers_flags_recorded():

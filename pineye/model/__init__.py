@@ -15,6 +15,12 @@ it. The flag is set only where it was measured (jaxlib 0.10: XLA rejects a flag 
 know, and flags come and go between releases), only if ``XLA_FLAGS`` does not name it already
 (set ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=true`` to keep XLA's default), and it has no
 effect if the process started JAX's backend before importing pineye's model.
+
+**One CPU device per core.** It also adds ``--xla_force_host_platform_device_count=N``, N the
+cores this process may run on (``os.sched_getaffinity``), unless ``XLA_FLAGS`` names that flag
+already: a batch (a cohort, the uncertainty's draws, the sensitivity study) is then split
+over N devices, one slice per core (:mod:`pineye.parallel`); a single plan runs on the first
+device, as before. ``XLA_FLAGS=--xla_force_host_platform_device_count=1`` keeps one device.
 """
 
 import os
@@ -22,6 +28,7 @@ from importlib import metadata
 
 FUSION_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
 FLAG_JAXLIB_RELEASES = ("0.10.",)  # the jaxlib releases whose XLA this flag was measured on
+DEVICE_COUNT_FLAG = "xla_force_host_platform_device_count"
 #: XLA_FLAGS as the process had it before this module (None: unset), for a child process
 #: that should run in the caller's environment (``pineye bench --reference``)
 CALLERS_XLA_FLAGS = os.environ.get("XLA_FLAGS")
@@ -34,7 +41,18 @@ def _set_xla_flags() -> None:
     except metadata.PackageNotFoundError:
         return
     if jaxlib.startswith(FLAG_JAXLIB_RELEASES) and "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {FUSION_EMITTERS_FLAG}".strip()
+        flags = f"{flags} {FUSION_EMITTERS_FLAG}".strip()
+    if DEVICE_COUNT_FLAG not in flags:
+        flags = f"{flags} --{DEVICE_COUNT_FLAG}={usable_cores()}".strip()
+    os.environ["XLA_FLAGS"] = flags
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (at least 1)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 _set_xla_flags()

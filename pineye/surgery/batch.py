@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..parallel import vmap_over_devices
 from ..records import Record
 from ..solvers.activation import (DEFAULT_ALPHA, gaze_qp, qp_matrices,
                                   solve_activation_qp)
@@ -171,17 +172,17 @@ def interior_qp(patient, alpha, tone, R=None):
     return A, b, x, ok
 
 
-_batched_interior_qp = jax.jit(jax.vmap(interior_qp, in_axes=(0, None, None)))
-_batched_gaze_qp = jax.jit(jax.vmap(gaze_qp, in_axes=(None, 0, None)))
-batched_fit_force_ratio = jax.jit(jax.vmap(fit_force_ratio, in_axes=(0, 0, None, 0)))
+_batched_interior_qp = jax.jit(vmap_over_devices(interior_qp, (0, None, None)))
+_batched_gaze_qp = jax.jit(vmap_over_devices(gaze_qp, (None, 0, None)))
+batched_fit_force_ratio = jax.jit(vmap_over_devices(fit_force_ratio, (0, 0, None, 0)))
 #: the same with the ratio range as data (the paretic pathology's range differs)
-batched_fit_force_ratio_in = jax.jit(jax.vmap(fit_force_ratio, in_axes=(0, 0, None, 0, None)))
-batched_with_force_ratio = jax.jit(jax.vmap(with_force_ratio, in_axes=(0, None, 0)))
-batched_recession = jax.jit(jax.vmap(_recession_with_chord, in_axes=(0, 0, 0, None)))
-_batched_residual = jax.jit(jax.vmap(_residual_after, in_axes=(0, 0, None, 0)))
+batched_fit_force_ratio_in = jax.jit(vmap_over_devices(fit_force_ratio, (0, 0, None, 0, None)))
+batched_with_force_ratio = jax.jit(vmap_over_devices(with_force_ratio, (0, None, 0)))
+batched_recession = jax.jit(vmap_over_devices(_recession_with_chord, (0, 0, 0, None)))
+_batched_residual = jax.jit(vmap_over_devices(_residual_after, (0, 0, None, 0)))
 
 
-batched_fit_comitant = jax.jit(jax.vmap(fit_comitant, in_axes=(0, None, None, 0)))
+batched_fit_comitant = jax.jit(vmap_over_devices(fit_comitant, (0, None, None, 0)))
 
 
 # ----------------------------------------------------------------------------- results

@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import exported
+from ..parallel import vmap_over_devices
 from ..solvers.boxqp import gaze_activations
 from ..solving import SolverResult
 from ..units import MM
@@ -165,10 +166,11 @@ jit_plan_program = exported.program(plan_program, "plan_program", static_argname
 @partial(jax.jit, static_argnames=("comitant", "check"))
 def batched_plan_recession(patients, targets_rad, mask, carrier_mask, ratio_range, alpha,
                            tone, comitant: bool, check: bool = False) -> RecessionProgramResult:
-    """:func:`plan_recession` over a stacked batch (one compiled, vmapped program): what the
+    """:func:`plan_recession` over a stacked batch (one compiled, vmapped program, the batch
+    split over the CPU devices: :func:`pineye.parallel.vmap_over_devices`): what the
     batch and the sensitivity study read of a plan, without the plan's other what-ifs (the
     rounded and capped recessions, the unoperated eye): the same r* and force ratios as
     :func:`plan_program` under vmap, in less time and a smaller program to compile."""
     one = partial(plan_recession, comitant=comitant, check=check)
-    return jax.vmap(one, in_axes=(0, 0, None, None, None, None, None))(
+    return vmap_over_devices(one, (0, 0, None, None, None, None, None))(
         patients, targets_rad, mask, carrier_mask, ratio_range, alpha, tone)

@@ -79,6 +79,7 @@ import numpy as np
 
 from ..errors import InputError, NoSolutionError, Status
 from ..options import ModelOptions, model_options
+from ..parallel import vmap_over_devices
 from ..records import Record
 from ..model.rotations import fick_from_rotation
 from ..solvers.activation import DEFAULT_ALPHA
@@ -127,25 +128,24 @@ def _postop_one(sick, activations, mask, insertion, ant_mask, resection_m, R0):
     return h, eq.converged & eq.stable & jnp.isfinite(h), eq.rotation
 
 
-_postop_draws = jax.vmap(_postop_one, in_axes=(0, 0, None, 0, None, None, 0))
+def _postop_doses(sick, activations, mask, doses_m, ant_mask, resection_m):
+    """(k,) deviations and ok flags of one eye: the doses (ascending; their insertions along
+    one path, insertions.recession_path) one after another (lax.scan), each warm-started at
+    the previous dose's equilibrium (0.5 mm apart: about half the Newton iterations of a
+    start at primary gaze)."""
+    paths = recession_path(sick, mask, doses_m)  # (k, 3)
+
+    def step(R, insertion):
+        h, ok, R_new = _postop_one(sick, activations, mask, insertion, ant_mask, resection_m, R)
+        return jnp.where(ok, R_new, R), (h, ok)
+
+    _, (h, ok) = jax.lax.scan(step, jnp.eye(3), paths)
+    return h, ok
 
 
-def _batched_postop(sick, activations, mask, doses_m, ant_mask, resection_m):
-    """(n, k) deviations and ok flags: the doses (ascending; their insertions along one
-    path per eye, insertions.recession_path) one after another (lax.scan), each vmapped
-    over the n drawn eyes and warm-started at the previous dose's equilibrium (0.5 mm
-    apart: about half the Newton iterations of a start at primary gaze)."""
-    n = activations.shape[0]
-    paths = jax.vmap(recession_path, in_axes=(0, None, None))(sick, mask, doses_m)  # (n, k, 3)
-
-    def step(R, insertions):
-        h, ok, R_new = _postop_draws(sick, activations, mask, insertions, ant_mask,
-                                     resection_m, R)
-        return jnp.where(ok[:, None, None], R_new, R), (h, ok)
-
-    _, (h, ok) = jax.lax.scan(step, jnp.broadcast_to(jnp.eye(3), (n, 3, 3)),
-                              jnp.swapaxes(paths, 0, 1))
-    return h.T, ok.T
+#: (n, k) deviations and ok flags of n stacked eyes (:func:`_postop_doses` of each), the
+#: eyes split over the CPU devices (pineye.parallel)
+_batched_postop = vmap_over_devices(_postop_doses, (0, 0, None, None, None, None))
 
 
 @jax.jit
@@ -198,9 +198,9 @@ DRAW_RECESSION_TOLERANCE_RAD = 1e-9
 @jax.jit
 def _batched_recession_from(sick, activations, mask, start_m):
     """Each draw's exact r* (surgery.recession.fit_recession), started at ``start_m``."""
-    return jax.vmap(lambda p, a, s: fit_recession(
-        p, a, mask, start_m=s, tolerance_rad=DRAW_RECESSION_TOLERANCE_RAD))(sick, activations,
-                                                                            start_m)
+    return vmap_over_devices(lambda p, a, s, m: fit_recession(
+        p, a, m, start_m=s, tolerance_rad=DRAW_RECESSION_TOLERANCE_RAD), (0, 0, 0, None))(
+            sick, activations, start_m, mask)
 
 
 def _command(x, patient, alpha, tone, carrier_mask, comitant: bool, aligned: bool = False):
@@ -288,10 +288,10 @@ def _gaze_one_own_position(healthy, eye, alpha, tone, command_h, target_h, v):
 
 
 _gazes_one_eye = jax.vmap(_gaze_one, in_axes=(None, None, None, None, 0, 0, 0))
-_batched_gazes = jax.jit(jax.vmap(_gazes_one_eye, in_axes=(0, 0, None, None, 0, None, None)))
-_batched_gazes_own_position = jax.jit(jax.vmap(
+_batched_gazes = jax.jit(vmap_over_devices(_gazes_one_eye, (0, 0, None, None, 0, None, None)))
+_batched_gazes_own_position = jax.jit(vmap_over_devices(
     jax.vmap(_gaze_one_own_position, in_axes=(None, None, None, None, 0, 0, 0)),
-    in_axes=(0, 0, None, None, 0, None, None)))
+    (0, 0, None, None, 0, None, None)))
 
 
 # ----------------------------------------------------------------------------- results
