@@ -20,7 +20,6 @@ old program. The files are opaque; delete them at any time.
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import pickle
 import tempfile
@@ -28,8 +27,6 @@ from functools import lru_cache
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
 #: where exported programs are kept (None: off; plain jit)
 _DIRECTORY: list[Path | None] = [None]
@@ -79,11 +76,6 @@ class Program:
         # to its loaded program, so a call costs what a plain jitted call costs
         self._dispatch = jax.jit(self._staged, static_argnums=0,
                                  static_argnames=self.static_argnames)
-        # the same, the result packed into one float64 buffer (on_host): layouts by input
-        self._layouts: dict = {}
-        self._packed_plain = jax.jit(self._packed(fn, 0), static_argnames=self.static_argnames)
-        self._packed_dispatch = jax.jit(self._packed(self._staged, 1), static_argnums=0,
-                                        static_argnames=self.static_argnames)
 
     def __call__(self, *args, **static):
         folder = _DIRECTORY[0]
@@ -95,54 +87,6 @@ class Program:
             return self._dispatch(str(folder), *args, **static)
         except Exception:  # speed only: the same program, traced
             return self.jitted(*args, **static)
-
-    def on_host(self, *args, **static):
-        """The program's result as numpy arrays on the host, in one transfer: every output
-        leaf is cast to float64 and packed into one buffer inside the program (an integer
-        or boolean leaf is exact in float64), and split, reshaped and cast back here.
-        Reading a result of a few dozen small leaves one by one costs a device-to-host copy
-        each (about 10 µs apiece); a plan's 32 cost a third of a millisecond. Not for use
-        under a JAX transformation (it returns host arrays)."""
-        if set(static) - set(self.static_argnames):
-            return jax.device_get(self(*args, **static))
-        leaves, in_tree = jax.tree.flatten(args)
-        key = (in_tree, tuple((np.shape(x), getattr(x, "dtype", None) or np.result_type(x))
-                            for x in leaves),
-               tuple(sorted(static.items())))
-        folder = _DIRECTORY[0]
-        buffer = None
-        if folder is not None:
-            try:
-                buffer = self._packed_dispatch(str(folder), *args, **static)
-            except Exception:  # speed only: the same program, traced
-                buffer = None
-        if buffer is None:
-            buffer = self._packed_plain(*args, **static)
-        if key not in self._layouts:  # an input this key does not name as the trace did
-            return jax.device_get(self(*args, **static))
-        out_tree, parts = self._layouts[key]
-        flat = np.asarray(buffer)
-        out, start = [], 0
-        for shape, dtype in parts:
-            size = math.prod(shape)
-            out.append(flat[start:start + size].reshape(shape).astype(dtype))
-            start += size
-        return jax.tree.unflatten(out_tree, out)
-
-    def _packed(self, fn, skip: int):
-        """``fn`` with its result packed into one float64 vector; the layout (output tree,
-        leaf shapes and dtypes) kept under the call's input structure (traced once each).
-        ``skip``: leading arguments that are not the program's (the dispatcher's folder)."""
-        def packed(*args, **static):
-            leaves, in_tree = jax.tree.flatten(args[skip:])
-            key = (in_tree, tuple((x.shape, np.dtype(x.dtype)) for x in leaves),
-                   tuple(sorted(static.items())))
-            result = fn(*args, **static)
-            out, out_tree = jax.tree.flatten(result)
-            self._layouts[key] = (out_tree, [(x.shape, np.dtype(x.dtype)) for x in out])
-            return jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in out])
-
-        return packed
 
     def _staged(self, folder: str, *args, **static):
         """Traced once per argument structure (by :attr:`_dispatch`): the exported program

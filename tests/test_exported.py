@@ -67,28 +67,3 @@ def test_an_unreadable_file_falls_back_to_the_jitted_function(folder):
     path.write_bytes(b"not a program")
     out = exported.program(_f, "k", static_argnames=("scale",))(x, p, scale=1.0)
     np.testing.assert_allclose(out["y"], np.sin(1.0))
-
-
-@pytest.mark.parametrize("enabled", [False, True])
-def test_on_host_is_the_result_in_one_transfer(tmp_path, enabled):
-    """on_host: the same values, shapes and dtypes (float, int, bool leaves) as the device
-    result, as numpy arrays, with and without a directory."""
-    def g(x, k):
-        return {"y": jnp.sin(x) * k, "count": jnp.sum(x > 0.5).astype(jnp.int32),
-                "flags": x > 0.2, "m": jnp.outer(x, x)}
-
-    if enabled:
-        exported.enable(tmp_path / "e")
-    try:
-        prog = exported.program(g, "onhost")
-        x = jnp.linspace(0.0, 1.0, 4)
-        want = jax.device_get(jax.jit(g)(x, 3.0))
-        for _ in range(2):  # the second call reads the layout kept by the first
-            got = prog.on_host(x, 3.0)
-            assert set(got) == set(want)
-            for name in want:
-                assert isinstance(got[name], np.ndarray)
-                assert got[name].dtype == want[name].dtype and got[name].shape == want[name].shape
-                np.testing.assert_array_equal(got[name], want[name])
-    finally:
-        exported.disable()
