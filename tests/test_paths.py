@@ -5,7 +5,9 @@ shooting on the -9 D ellipsoid; the activation map stays exact; the moment arm i
 length gradient (fixed pulleys, sphere and ellipsoid, through wrap/unwrap, also about an
 offset globe centre) and finite differences agree; a recession
 within the arc of contact leaves the moment arm unchanged; both force laws agree in primary
-gaze on wrapped paths as on straight ones; a compiled function is traced once per choice."""
+gaze on wrapped paths as on straight ones; a compiled function is traced once per choice; a patient loaded on straight paths gets
+its wrapped-path reference when switched to them, the one a patient loaded on wrapped paths
+has."""
 
 import jax
 import jax.numpy as jnp
@@ -14,7 +16,7 @@ import pytest
 
 from conftest import random_rotations
 from pineye.errors import InputError, Status
-from pineye.model.forcelaw import with_force_law
+from pineye.model.forcelaw import reference_fibre_length, with_force_law
 from pineye.model.insertions import recessed
 from pineye.model.patient import MUSCLES, load_patient
 from pineye.model.paths import check_paths, paths_name, with_paths
@@ -52,6 +54,29 @@ def test_ellipsoid_path_is_the_sphere_closed_form_on_a_sphere(angle_deg):
     assert bool(s.wrapped) == bool(e.wrapped)
     for a, b in zip(s[:4], e[:4]):
         assert np.allclose(np.asarray(a), np.asarray(b), atol=1e-15)
+
+
+@pytest.mark.parametrize("name", ["emmetropic", "myopic_-9D"])
+def test_wrapped_reference_computed_when_switched(name):
+    """Loaded on straight paths, the LTI law's wrapped-path reference is left out (its
+    plans never read it); switching to wrapped paths computes it, equal to the one of the
+    same file loaded on wrapped paths; replacing the static field alone is refused by
+    name."""
+    straight = load_patient(f"pineye/data/patients/{name}.urdf").patient
+    assert straight.law.wrapped_reference_fibre_length is None
+    loaded = load_patient(f"pineye/data/patients/{name}.urdf", paths="wrapped").patient
+    switched = with_paths(straight, "wrapped")
+    np.testing.assert_array_equal(np.asarray(switched.law.wrapped_reference_fibre_length),
+                                  np.asarray(loaded.law.wrapped_reference_fibre_length))
+    np.testing.assert_array_equal(np.asarray(reference_fibre_length(switched)),
+                                  np.asarray(loaded.law.wrapped_reference_fibre_length))
+    assert not np.allclose(np.asarray(loaded.law.wrapped_reference_fibre_length),
+                           np.asarray(loaded.law.reference_fibre_length))
+    back = with_paths(switched, "straight")
+    np.testing.assert_array_equal(np.asarray(reference_fibre_length(back)),
+                                  np.asarray(straight.law.reference_fibre_length))
+    with pytest.raises(InputError, match="with_paths"):
+        reference_fibre_length(straight.replace(paths="wrapped"))
 
 
 def test_choice_is_static_named_and_checked(wrapped):

@@ -60,7 +60,9 @@ class ForceLaw:
     reference_fibre_length: jax.Array  # (6,) l_p: primary-gaze fibre length / l_opt (straight)
     stiffness: jax.Array  # (6,) K (N/m)
     clamp_width: jax.Array  # () N
-    wrapped_reference_fibre_length: jax.Array  # (6,) l_p on wrapped paths
+    # (6,) l_p on wrapped paths; None until the patient's paths are first switched to
+    # wrapped (pineye.model.paths.with_paths computes it then)
+    wrapped_reference_fibre_length: jax.Array | None
 
     @property
     def name(self) -> str:
@@ -76,12 +78,13 @@ def check_force_law(name) -> str:
 def make_force_law(name: str, reference_fibre_length,
                    wrapped_reference_fibre_length=None) -> ForceLaw:
     """The law ``name`` for muscles whose primary-gaze fibre lengths are given (6,), on
-    straight paths and on wrapped paths (default: the straight ones)."""
+    straight paths and on wrapped paths (None: not computed yet;
+    :func:`pineye.model.paths.with_paths` computes it when it is needed)."""
     check_force_law(name)
     p = lti_parameters()
     ref = device_array(reference_fibre_length)
-    wrapped = ref if wrapped_reference_fibre_length is None else device_array(
-        wrapped_reference_fibre_length)
+    wrapped = (None if wrapped_reference_fibre_length is None
+               else device_array(wrapped_reference_fibre_length))
     return ForceLaw(device_array(1.0 if name == "lti" else 0.0), ref,
                     device_array(np.full(ref.shape, float(p["stiffness_n_per_m"]))),
                     device_array(float(p["clamp_width_n"])), wrapped)
@@ -102,8 +105,13 @@ def reference_fibre_length(patient):
     """l_p (6,): the primary-gaze fibre length / l_opt on the patient's paths
     (``Patient.paths``, a static field: "straight" or "wrapped")."""
     law = patient.law
-    return (law.wrapped_reference_fibre_length if patient.paths == "wrapped"
-            else law.reference_fibre_length)
+    if patient.paths != "wrapped":
+        return law.reference_fibre_length
+    if law.wrapped_reference_fibre_length is None:
+        raise InputError("this patient's force law has no reference on wrapped paths: switch "
+                         "its paths with pineye.model.paths.with_paths (which computes it), "
+                         "not by replacing the field")
+    return law.wrapped_reference_fibre_length
 
 
 def soft_clamp(x, width):

@@ -29,12 +29,17 @@ nearly doubled every compile). Patients of one choice share one compiled functio
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from .. import exported
+from ..arrays import device_array
 from ..errors import InputError
+from .muscle import normalised_fibre_length
 from .wrapping import ellipsoid_path
 
 from ..choices import DEFAULT_PATHS, PATHS  # noqa: E402  ("straight", "wrapped"); "straight"
@@ -52,8 +57,22 @@ def paths_name(patient) -> str:
 
 def with_paths(patient, name: str):
     """The patient with its muscle paths switched to ``name`` (a static field: a compiled
-    function retraces once for the other choice)."""
-    return patient.replace(paths=check_paths(name))
+    function retraces once for the other choice). Switched to wrapped paths for the first
+    time, its LTI law gets its reference on them (:mod:`pineye.model.forcelaw`: the
+    primary-gaze fibre lengths of the wrapped paths over l_opt, :func:`primary_path_lengths`,
+    of this patient's geometry): a patient loaded on straight paths leaves it out, as its
+    plans never read it (computing it compiles the wrapped path: seconds in a fresh
+    process). One patient, not a stacked batch."""
+    name = check_paths(name)
+    law = patient.law
+    if name == "wrapped" and law.wrapped_reference_fibre_length is None:
+        lengths = primary_lengths(patient, paths="wrapped")
+        parts = (lengths, patient.tendon_slack_length, patient.optimal_fibre_length)
+        if not any(isinstance(x, jax.core.Tracer) for x in parts):
+            parts = [np.asarray(x) for x in parts]  # on the host: no eager programs
+        patient = patient.replace(law=dataclasses.replace(
+            law, wrapped_reference_fibre_length=device_array(normalised_fibre_length(*parts))))
+    return patient.replace(paths=name)
 
 
 class Segments(NamedTuple):
@@ -96,6 +115,12 @@ def pulley_segments(R, pulley, patient) -> Segments:
 def primary_path_lengths(patient, paths: str) -> jax.Array:
     """Origin -> pulley -> insertion lengths (6,) in m in primary gaze, pulleys at rest, for
     the path choice ``paths`` (the reference of the LTI law, :mod:`pineye.model.forcelaw`)."""
-    p = with_paths(patient, paths)
+    p = patient.replace(paths=check_paths(paths))
     seg = pulley_segments(jnp.eye(3), p.pulley, p)
     return jnp.linalg.norm(p.pulley - p.origin, axis=1) + seg.length
+
+
+#: :func:`primary_path_lengths` jitted (one program per path choice, where op by op it
+#: dispatched a dozen small ones), exported where the command line enables it
+primary_lengths = exported.program(primary_path_lengths, "primary_path_lengths",
+                                   static_argnames=("paths",))

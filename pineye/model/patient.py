@@ -42,8 +42,7 @@ from . import globe
 from ..arrays import device_array
 from .forcelaw import DEFAULT_FORCE_LAW, ForceLaw, make_force_law
 from .objective import ActivationObjective, make_objective
-from .. import exported
-from .paths import DEFAULT_PATHS, check_paths, primary_path_lengths
+from .paths import DEFAULT_PATHS, check_paths, primary_lengths, with_paths
 from .muscle import ForceLengthCurves, load_curves, normalised_fibre_length
 from ..errors import InputError, PatientFileError
 
@@ -452,18 +451,13 @@ def build_pinocchio_model(text: str, spec: PatientSpec) -> pin.Model:
     return model
 
 
-#: the primary-gaze path lengths of a new patient (both path choices: the LTI law's
-#: references), jitted (one program per path choice, where op-by-op it dispatched a dozen
-#: small ones), exported where the command line enables it
-_primary_lengths = exported.program(primary_path_lengths, "primary_path_lengths",
-                                    static_argnames=("paths",))
-
-
 def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthCurves,
                        force_law: str = DEFAULT_FORCE_LAW, paths: str = DEFAULT_PATHS
                        ) -> Patient:
     """The JAX pytree, with every point read from the Pinocchio model's frames; the globe
-    centre on the joint; the LTI law's reference lengths on straight and on wrapped paths."""
+    centre on the joint; the LTI law's reference lengths on straight paths, and on wrapped
+    paths when the patient is loaded on them (else when it is switched to them:
+    :func:`pineye.model.paths.with_paths`)."""
 
     def frame_point(name):
         return model.frames[model.getFrameId(name)].placement.translation.copy()
@@ -497,9 +491,10 @@ def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthC
         objective=make_objective(),
         paths=check_paths(paths),
     )
-    straight, wrapped = (normalised_fibre_length(np.asarray(_primary_lengths(patient, paths=k)),
-                                                 slack, l_opt) for k in ("straight", "wrapped"))
-    return patient.replace(law=make_force_law(force_law, straight, wrapped))
+    straight = normalised_fibre_length(np.asarray(primary_lengths(patient, paths="straight")),
+                                       slack, l_opt)
+    patient = patient.replace(law=make_force_law(force_law, straight), paths="straight")
+    return with_paths(patient, paths)  # on wrapped paths: their reference computed there
 
 
 def _check_physical(patient: Patient, where: str) -> None:
