@@ -93,8 +93,14 @@ def field_clearances(semi_axes, points, centre=None) -> np.ndarray:
         centre = np.asarray(centre, dtype=float)
         if centre.ndim > 1:
             centre = centre.reshape(centre.shape[:1] + (1,) * (in_globe.ndim - 2) + (3,))
+    # radial_distance_to_surface, written out per component: the same operations in the
+    # same order (so the same numbers) without numpy's reductions over a last axis of 3,
+    # which cost most of a 1,000-eye batch's checks
+    q = [in_globe[..., i] - (0.0 if centre is None else centre[..., i]) for i in range(3)]
     with np.errstate(divide="ignore", invalid="ignore"):
-        c = np.asarray(radial_distance_to_surface(semi, in_globe, centre))
+        scaled = [(q[i] / semi[..., i]) ** 2 for i in range(3)]
+        rho = np.sqrt(scaled[0] + scaled[1] + scaled[2])
+        c = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) * (1.0 - 1.0 / rho)
     return np.where(np.isfinite(c), c, -np.inf)
 
 
