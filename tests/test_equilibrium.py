@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pineye.solvers.equilibrium import equilibrium, require_stable, torque_and_jacobian
+from pineye.solvers.equilibrium import equilibrium, fit_gaze, require_stable, torque_and_jacobian
 from pineye.surgery.pathology import with_force_ratio
 from pineye.model.plant import net_torque
 from pineye.model.rotations import fick_from_rotation
@@ -105,3 +105,52 @@ def test_non_convergence_is_reported(patient):
         pytest.fail(f"expected no stable equilibrium, got {np.degrees(fick_from_rotation(eq.rotation))}")
     with pytest.raises(PineyeError, match="equilibrium is unstable"):
         require_stable(eq)
+
+
+def _force_ratio_fit(patient, activations, target_rad, ratio_range=(0.3, 3.0)):
+    """fit_gaze on the LR's force ratio k: the eye p(k) whose equilibrium has ``target``."""
+    return fit_gaze(activations, lambda k: with_force_ratio(patient, LR, k), 1.0, ratio_range,
+                    target_rad, patient.side, max_step=0.5, tolerance_rad=1e-10,
+                    step_tolerance=0.0)
+
+
+_fit_gaze = jax.jit(_force_ratio_fit)
+
+
+@pytest.mark.parametrize("eye", ["right", "left"])
+@pytest.mark.parametrize("target_deg", [8.0, -6.0])
+def test_fit_gaze_solves_both_equations(eye, target_deg, patient, healthy_activations):
+    """Newton on the gaze and a parameter together (an LR stronger or weaker than nominal,
+    abducting or adducting the eye, right and left eyes): at the answer the net torque
+    vanishes, the equilibrium is stable and its horizontal deviation is the target; a
+    nested solve (equilibrium at the answer's k) finds the same gaze."""
+    from pineye.model.patient import load_patient_text, mirrored, parse_patient_xml, to_urdf
+    from pineye.model.patient import DEFAULT_PATIENT_FILE
+    from pineye.solvers.activation import activations_holding_gaze
+
+    p = patient
+    if eye == "left":
+        p = load_patient_text(to_urdf(mirrored(parse_patient_xml(
+            DEFAULT_PATIENT_FILE.read_text())))).patient
+    a = (healthy_activations if eye == "right"
+         else jnp.asarray(activations_holding_gaze(jnp.eye(3), p).activations))
+    target = np.radians(target_deg)
+    fit = _fit_gaze(p, a, target)
+    assert fit.status_of() == Status.CONVERGED and not bool(fit.at_bound)
+    k = float(fit.value)
+    assert (k > 1.0) == (target_deg > 0)  # a stronger LR abducts, a weaker one adducts
+    sick = with_force_ratio(p, LR, k)
+    assert float(jnp.linalg.norm(net_torque(fit.rotation, a, sick))) <= 1e-13
+    assert float(fit.max_stiffness_eigenvalue) < 0
+    assert abs(float(p.side * fick_from_rotation(fit.rotation)[0]) - target) <= 1e-10
+    eq = require_stable(_eq(a, sick))
+    assert np.allclose(np.asarray(eq.rotation), np.asarray(fit.rotation), atol=1e-9)
+
+
+def test_fit_gaze_reports_a_bound(patient, healthy_activations):
+    """A target the range of k cannot reach: pinned at the bound, AT_BOUND, the gaze there
+    still an equilibrium."""
+    fit = _fit_gaze(patient, healthy_activations, np.radians(8.0), (0.5, 1.05))
+    assert fit.status_of() == Status.AT_BOUND and bool(fit.at_bound)
+    assert float(fit.value) == pytest.approx(1.05)
+    assert float(fit.residual_torque_nm) <= 1e-13

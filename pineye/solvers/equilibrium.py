@@ -200,3 +200,106 @@ def _equilibrium_deviation(activations, patient, R0):
 #: abducted, + torsion = extorted, for either eye): one compiled program shared by the
 #: planners and the version gazes (exported across processes: pineye.exported)
 equilibrium_deviation = exported.program(_equilibrium_deviation, "equilibrium_deviation")
+
+
+class GazeFitInfo(NamedTuple):
+    """:func:`fit_gaze`'s extras (``aux`` of its :class:`SolverResult`, whose ``value`` is
+    the parameter x and whose ``residual`` is |D - target| in rad)."""
+
+    rotation: jax.Array  # (3, 3) the equilibrium at x (globe -> head)
+    residual_torque_nm: jax.Array  # |tau_net| there (N·m)
+    max_stiffness_eigenvalue: jax.Array  # largest eigenvalue of sym(J) (N·m/rad); < 0 stable
+    at_bound: jax.Array  # x pinned at a bound of its range with D off target
+
+
+def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step,
+             tolerance_rad, step_tolerance, R0=None,
+             torque_tolerance=TORQUE_TOLERANCE_NM) -> SolverResult:
+    r"""The scalar eye parameter x (in ``x_range``) whose equilibrium has the horizontal
+    deviation ``target_rad``: Newton on the equilibrium and x together.
+
+    Unknowns: a head-frame rotation :math:`\delta` of the gaze R (rad) and x; equations: the
+    equilibrium :math:`\tau_{net}(\exp(\hat\delta)R, a, p(x)) = 0` (N·m) and
+    :math:`D(\exp(\hat\delta)R) = D_{target}`, D the horizontal Fick angle (rad, + =
+    abducted, ``side`` +1 right / -1 left). Each pass evaluates, in one vmapped
+    forward-mode sweep, :math:`\tau`, its rotation Jacobian J (N·m/rad) and
+    :math:`\partial\tau/\partial x`, with :math:`\partial D/\partial\delta` in closed form
+    (:func:`deviation_derivative`'s), and solves the 4 x 4 Newton system
+
+    .. math:: \begin{pmatrix} J & \partial_x\tau \\ \partial_\delta D & 0 \end{pmatrix}
+              \begin{pmatrix}\delta \\ \Delta x\end{pmatrix}
+              = -\begin{pmatrix}\tau \\ D - D_{target}\end{pmatrix}.
+
+    :math:`\Delta x` is capped at ``max_step`` and kept in ``x_range``; where that cap or a
+    bound changes it, :math:`\delta = -J^{-1}(\tau + \partial_x\tau\,\Delta x)` (the
+    equilibrium's own Newton step at the x taken); :math:`\delta` is capped at
+    ``MAX_STEP_RAD``. It stops at a point whose equilibrium holds (:math:`|\tau| \le`
+    ``torque_tolerance``) and whose |D - target| <= ``tolerance_rad``, or whose next x-step
+    is below ``step_tolerance`` (the equilibrium's tolerance leaves D a noise floor; x
+    pinned at a bound has no step either): the reported point is the last one evaluated.
+
+    The nested alternative (Newton on x, each step a whole equilibrium solve and then
+    :math:`dD/dx` by the implicit function theorem: what the recession fit ran before) solves
+    the same two equations; this one takes a few joint passes where that took a few outer
+    steps of several equilibrium iterations each, and its compiled program holds one copy of
+    the torque and its derivatives instead of two.
+
+    Status: CONVERGED (equilibrium stable, |D - target| <= 10 ``tolerance_rad``), AT_BOUND
+    (x pinned at a bound with D off target), INNER_FAILED (the equilibrium is unstable or
+    not reached), MAX_ITERATIONS, DIVERGED (non-finite). Pure JAX (jit, vmap)."""
+    lo, hi = x_range
+    R0 = jnp.eye(3) if R0 is None else R0
+
+    def sweep(R, x):
+        def torque(delta, y):
+            return net_torque(exp_so3(delta) @ R, activations, patient_at(y))
+
+        zero = jnp.zeros(3)
+        tangents = (jnp.concatenate([jnp.eye(3), jnp.zeros((1, 3))]),
+                    jnp.concatenate([jnp.zeros(3), jnp.ones(1)]))
+        taus, columns = jax.vmap(lambda dd, dy: jax.jvp(torque, (zero, x), (dd, dy)))(
+            *tangents)
+        return taus[0], columns[:3].T, columns[3]
+
+    def deviation_row(R):
+        g = R[:, 0]
+        norm = g[0] ** 2 + g[2] ** 2
+        return side * jnp.array([g[0] * g[1], -norm, g[1] * g[2]]) / norm
+
+    def body(state):
+        x, R, k, _, _, _, _, _, _ = state
+        tau, J, dtau_dx = sweep(R, x)
+        dev = side * fick_from_rotation(R)[0] - target_rad
+        row = deviation_row(R)
+        M = jnp.block([[J, dtau_dx[:, None]], [row[None, :], jnp.zeros((1, 1))]])
+        z = -jnp.linalg.solve(M, jnp.concatenate([tau, dev[None]]))
+        capped = jnp.clip(z[3], -max_step, max_step)
+        new_x = jnp.clip(x + capped, lo, hi)
+        limited = (capped != z[3]) | (new_x != x + capped)
+        dx = new_x - x
+        delta = jnp.where(limited, -jnp.linalg.solve(J, tau + dtau_dx * dx), z[:3])
+        size = jnp.linalg.norm(delta)
+        delta = delta * jnp.minimum(1.0, MAX_STEP_RAD / jnp.maximum(size, 1e-300))
+        norm = jnp.linalg.norm(tau)
+        held = norm <= torque_tolerance
+        done = held & ((jnp.abs(dev) <= tolerance_rad) | (jnp.abs(dx) <= step_tolerance))
+        finite = jnp.isfinite(norm) & jnp.isfinite(dev)
+        go = ~done & (k < TOLERANCES.max_iterations) & finite
+        R = jnp.where(go, orthonormalise(exp_so3(delta) @ R), R)
+        x = jnp.where(go, new_x, x)
+        return x, R, k + go.astype(k.dtype), dev, norm, J, dx, done, ~go
+
+    x0 = jnp.clip(jnp.asarray(x0, dtype=float), lo, hi)
+    init = (x0, R0, jnp.asarray(0, dtype=jnp.int32), jnp.asarray(jnp.inf), jnp.asarray(jnp.inf),
+            jnp.eye(3), jnp.asarray(jnp.inf), jnp.asarray(False), jnp.asarray(False))
+    x, R, k, dev, norm, J, dx, done, _ = jax.lax.while_loop(lambda s: ~s[8], body, init)
+    eig = max_stiffness_eigenvalue(J)
+    residual = jnp.abs(dev)
+    off = ~(residual <= 10 * tolerance_rad)
+    at_bound = ((x >= hi) | (x <= lo)) & off
+    status = first_status(
+        (~(jnp.isfinite(x) & jnp.isfinite(residual) & jnp.all(jnp.isfinite(R))), Status.DIVERGED),
+        (~(norm <= torque_tolerance) | ~(eig < 0), Status.INNER_FAILED),
+        (at_bound, Status.AT_BOUND),
+        (off, Status.MAX_ITERATIONS))
+    return SolverResult(x, status, k, residual, GazeFitInfo(R, norm, eig, at_bound))

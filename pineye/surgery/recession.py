@@ -12,9 +12,9 @@ pathology and find the recession r* whose equilibrium gaze has no horizontal dev
 1. Gauss-Newton on :math:`\min_r \|s\,\tau_{net}(I, a; p(r))\|^2` (primary gaze I, torques
    in N·mm, s = 1e3) with the JAX derivative :math:`d\tau/dr`: where the command holds
    primary gaze in the healthy eye (overacting, paretic) this already zeroes the whole torque.
-2. Newton on D(r) from there, with :math:`dD/dr` from the implicit function theorem at each
-   equilibrium (:math:`d\delta = -J^{-1}\partial\tau/\partial r`, as in
-   :func:`pineye.surgery.pathology.deviation_slope`). A comitant (innervational) command also
+2. Newton on the equilibrium and r together from there, :math:`\tau_{net}(R, a; p(r)) = 0`
+   and D(R) = 0 (:func:`pineye.solvers.equilibrium.fit_gaze`: one 4 x 4 Newton system a
+   pass, the torque's rotation Jacobian and :math:`d\tau/dr` from one forward-mode sweep). A comitant (innervational) command also
    carries vertical and torsional torque in primary gaze that no recession of a horizontal
    rectus removes; the least-squares torque of stage 1 then leaves 0.05-0.15 PD of
    horizontal deviation, which stage 2 removes.
@@ -138,42 +138,24 @@ def fit_recession(patient, activations, muscle_mask,
         phi = jnp.clip(angle_for_arc(patient.semi_axes, u, v, start_m, radius), phi_lo, phi_hi)
         k, size = 0, jnp.asarray(0.0)
 
-    # stage 2: Newton on the equilibrium's horizontal deviation D(phi) (module docstring)
-    from ..solvers.equilibrium import deviation_derivative, equilibrium_without_tangent
+    # stage 2: Newton on the equilibrium and phi together, D(phi) = 0 (module docstring)
+    from ..solvers.equilibrium import fit_gaze
 
     def patient_at(ph):
         moved = point_on_section(patient.semi_axes, u, v, ph, centre)
         return with_insertion(patient, muscle_mask, moved)
 
-    def deviation_and_slope(ph, R0):
-        eq = equilibrium_without_tangent(activations, patient_at(ph), R0)
-        dev = patient.side * fick_from_rotation(eq.rotation)[0]
-        slope = deviation_derivative(eq, activations, patient_at, ph, patient.side)
-        return dev, slope, eq
-
-    def newton_step(state):
-        ph, R0, j, _, _, _, _ = state
-        dev, slope, eq = deviation_and_slope(ph, R0)
-        raw = -dev / jnp.where(jnp.abs(slope) > 1e-300, slope, 1e-300)
-        max_step = MAX_STEP_M / radius
-        new = jnp.clip(ph + jnp.clip(raw, -max_step, max_step), phi_lo, phi_hi)
-        return new, eq.rotation, j + 1, dev, eq.converged, jnp.abs(new - ph), ph
-
-    def newton_cond(state):
-        _, _, j, dev, ok, moved, _ = state
-        return ((jnp.abs(dev) > tolerance_rad) & (moved > STEP_TOLERANCE_M / radius)
-                & (j < TOLERANCES.max_iterations) & ok)
-
-    # r* is the last point whose equilibrium was solved (its D the residual; the step it
-    # would take next is below the tolerance's slope): no equilibrium after the loop
-    _, _, j, dev, eq_ok, _, phi = jax.lax.while_loop(
-        newton_cond, newton_step, (phi, jnp.eye(3), 0, jnp.asarray(jnp.inf), jnp.asarray(True),
-                                   jnp.asarray(jnp.inf), phi))
+    fit = fit_gaze(activations, patient_at, phi, (phi_lo, phi_hi), 0.0, patient.side,
+                   max_step=MAX_STEP_M / radius, tolerance_rad=tolerance_rad,
+                   step_tolerance=STEP_TOLERANCE_M / radius)
+    phi, j, dev = fit.value, fit.iterations, fit.residual
+    eq_ok = fit.status != Status.INNER_FAILED
     r = arc_length(patient.semi_axes, u, v, phi)
     residual = primary_torque_after(patient, activations, muscle_mask, r)
     off = jnp.abs(dev) > 10 * tolerance_rad
     at_bound = (phi >= phi_hi) | ((phi <= phi_lo) & off)
-    status = first_status((~jnp.isfinite(r), Status.DIVERGED), (at_bound, Status.AT_BOUND),
+    status = first_status((~jnp.isfinite(r) | (fit.status == Status.DIVERGED), Status.DIVERGED),
+                          (at_bound, Status.AT_BOUND),
                           (~eq_ok, Status.INNER_FAILED),
                           (~(size <= STEP_TOLERANCE_M / radius) | off, Status.MAX_ITERATIONS))
     return SolverResult(r, status, k + j, jnp.abs(dev),
