@@ -763,10 +763,8 @@ def format_table(r: dict) -> str:
         row(f"  at {first['deviation_pd']:g} PD: baseline hybr solves / evals (pathology + "
             "recession)", f"{first['baseline_equilibrium_solves']} / "
             f"{first['baseline_pathology_evaluations']} + {first['baseline_recession_evaluations']}")
-        row(f"  at {first['deviation_pd']:g} PD: gradient Newton steps (k; equilibria; r)",
-            f"{first['gradient_pathology_iterations']}; "
-            f"{first['gradient_equilibrium_newton_iterations']} in "
-            f"{first['gradient_equilibrium_solves']} solves; "
+        row(f"  at {first['deviation_pd']:g} PD: gradient Newton steps (joint on gaze and k; "
+            "r)", f"{first['gradient_pathology_iterations']}; "
             f"{first['gradient_recession_iterations']}")
         c = bl["cost_per_evaluation_us"]
         row(f"  compute cost, batched x{c['batch']}: net_torque / torque+Jacobian",

@@ -31,11 +31,11 @@ net-torque evaluation, and all are counted (``torque_evaluations``).
 
 For the work of the gradient pipeline, :func:`gradient_pipeline_work` runs
 :func:`pineye.pathology.fit_force_ratio` (the planning pipeline's compiled function), which
-returns its outer iterations and the equilibrium Newton iterations of all its solves. Its
-unit of work is one *forward-mode torque pass*: a JVP of the net torque (value plus one
-directional derivative). A torque-and-Jacobian evaluation (equilibrium Newton) is 3 passes
-(one per rotation direction); an implicit-gradient step is 1 pass (the scaled muscle's
-torque; the Jacobian is the Newton solve's own); a Gauss-Newton recession step is 1 pass.
+returns its passes of the joint Newton on the gaze and k
+(:func:`pineye.solvers.equilibrium.fit_gaze`). Its unit of work is one *forward-mode torque
+pass*: a JVP of the net torque (value plus one directional derivative). A pass of the joint
+Newton is 4 (the three rotation directions and k); a Gauss-Newton recession step is 1 pass
+(the recession's joint passes are counted as 1 too: a lower bound of its work).
 """
 
 from __future__ import annotations
@@ -382,22 +382,23 @@ def baseline_plan(deviation_pd: float, kind: str = "exo", *, patient=None,
 class GradientWork:
     """Work of the gradient pipeline's pathology and recession steps (see module docstring)."""
 
-    pathology_iterations: int  # outer Newton steps on k
-    equilibrium_newton_iterations: int  # summed over all equilibrium solves of the fit
-    equilibrium_solves: int  # one per outer step plus the final evaluation
-    recession_iterations: int  # Gauss-Newton steps on r
+    pathology_iterations: int  # joint Newton passes on (gaze, k) (fit_gaze)
+    equilibrium_newton_iterations: int  # torque sweeps of the fit: one a pass
+    equilibrium_solves: int  # whole equilibrium solves nested in the fit (none: it is joint)
+    recession_iterations: int  # the recession fit's steps (Gauss-Newton on r, then fit_gaze)
     force_ratio: float  # the fitted force ratio (the plan's)
 
     @property
     def torque_passes(self) -> int:
-        """Forward-mode net-torque passes: each equilibrium solve evaluates torque and
-        Jacobian (3 passes) once at the start and once per Newton iteration; each outer
-        step adds the implicit slope (1 pass: the scaled muscle's torque); the final
-        evaluation of fit_force_ratio is one more solve; each recession step is 1 pass
-        plus 1 primal for the final residual."""
-        newton = 3 * (self.equilibrium_newton_iterations + self.equilibrium_solves)
-        implicit = self.pathology_iterations
-        return newton + implicit + self.recession_iterations + 1
+        """Forward-mode net-torque passes: each pass of the joint Newton on (gaze, k)
+        evaluates the torque, its rotation Jacobian (3 passes) and its k-derivative (1);
+        a whole equilibrium solve (none in this fit) evaluates torque and Jacobian (3 passes)
+        once at the start and once per Newton iteration; each recession step is counted as
+        1 pass (its Gauss-Newton steps are; its joint passes cost 4), plus 1 primal for the
+        final residual."""
+        joint = 4 * self.equilibrium_newton_iterations
+        nested = 3 * self.equilibrium_solves
+        return joint + nested + self.recession_iterations + 1
 
 
 def gradient_pipeline_work(patient, activations, mask, target_rad, recession_iterations: int,
@@ -407,5 +408,5 @@ def gradient_pipeline_work(patient, activations, mask, target_rad, recession_ite
     fit = jit_fit_force_ratio(patient, jnp.asarray(activations), jnp.asarray(mask),
                            jnp.asarray(target_rad))
     k = int(fit.iterations)
-    return GradientWork(k, int(fit.equilibrium_iterations), k + 1, int(recession_iterations),
+    return GradientWork(k, int(fit.equilibrium_iterations), 0, int(recession_iterations),
                         float(fit.force_ratio))

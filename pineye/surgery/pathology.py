@@ -3,10 +3,11 @@ r"""Pathology from the measurement: one muscle's maximal force that explains a d
 With the healthy activations :math:`a_h` held fixed, the maximal isometric force of one
 horizontal rectus is scaled, :math:`F_{max,m} = k F^0_{max,m}`, until the equilibrium gaze
 shows the measured horizontal deviation: :math:`D(k) = \theta_{target}` with
-D the Fick horizontal angle of :math:`R^*(k)` (rad, + = abduction). Newton's method on k with
-:math:`dD/dk` from implicit differentiation through the equilibrium
-(:mod:`pineye.equilibrium`; :func:`deviation_slope`), each equilibrium warm-started from the previous one; steps are
-limited to ``MAX_STEP`` and k is kept in ``FORCE_RATIO_RANGE``.
+D the Fick horizontal angle of :math:`R^*(k)` (rad, + = abduction). Newton's method on the
+equilibrium and k together (:func:`pineye.solvers.equilibrium.fit_gaze`: the torque's
+rotation Jacobian and :math:`\partial\tau/\partial k` from one forward-mode sweep a pass;
+:func:`deviation_slope` gives dD/dk at an equilibrium by the implicit function theorem);
+steps are limited to ``MAX_STEP`` and k is kept in ``FORCE_RATIO_RANGE``.
 
 ``FORCE_RATIO_RANGE = (0.25, 4.0)``: a muscle at a quarter of, or four times, its nominal
 strength is far outside the +-15 % (1 SD) spread of maximal force (Schutte 2008); a deviation
@@ -21,7 +22,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..solvers.equilibrium import deviation_derivative, equilibrium
+from ..solvers.equilibrium import deviation_derivative, fit_gaze
 from ..model.innervation import composed_command
 from ..model.rotations import fick_from_rotation
 from ..errors import Status
@@ -41,7 +42,7 @@ class PathologyFitInfo(NamedTuple):
 
     rotation: jax.Array  # (3, 3) equilibrium of the pathological eye
     deviation_rad: jax.Array  # achieved horizontal deviation (+ = abduction)
-    equilibrium_iterations: jax.Array  # Newton iterations of every equilibrium solve, summed
+    equilibrium_iterations: jax.Array  # torque sweeps of the joint Newton (one a pass)
     equilibrium_ok: jax.Array  # last equilibrium converged and stable
     at_bound: jax.Array  # the ratio is pinned at a bound of FORCE_RATIO_RANGE
     value_name = "force_ratio"
@@ -76,43 +77,27 @@ def deviation_slope(eq, activations, patient, muscle_mask, ratio=1.0):
 
 def fit_force_ratio(patient, activations, muscle_mask, target_rad,
                     ratio_range=FORCE_RATIO_RANGE) -> PathologyFit:
-    """Newton solve of D(k) = target (see module docstring). Pure JAX: jit/vmap friendly.
+    """D(k) = target (see module docstring) by Newton on the gaze and k together
+    (:func:`pineye.solvers.equilibrium.fit_gaze`, from k = 1 and primary gaze). Pure JAX:
+    jit/vmap friendly.
 
     ``muscle_mask`` is a one-hot (6,) array selecting the muscle (so one compilation serves
     every muscle).
     """
     lo, hi = ratio_range
-
-    def deviation_at(ratio, R0):
-        eq = equilibrium(activations, with_force_ratio(patient, muscle_mask, ratio), R0)
-        return horizontal_deviation(eq.rotation, patient), eq
-
-    def step(state):
-        ratio, R, k, _, _, newton = state
-        dev, eq = deviation_at(ratio, R)
-        ddev = deviation_slope(eq, activations, patient, muscle_mask, ratio)
-        error = dev - target_rad
-        raw = -error / jnp.where(jnp.abs(ddev) > 1e-12, ddev, 1e-12)
-        new = jnp.clip(ratio + jnp.clip(raw, -MAX_STEP, MAX_STEP), lo, hi)
-        ok = eq.converged & eq.stable
-        return new, eq.rotation, k + 1, error, ok, newton + eq.iterations
-
-    def cond(state):
-        _, _, k, error, ok, _ = state
-        return (jnp.abs(error) > ANGLE_TOLERANCE_RAD) & (k < TOLERANCES.max_iterations) & ok
-
-    init = (jnp.asarray(1.0), jnp.eye(3), 0, jnp.asarray(jnp.inf), jnp.asarray(True), 0)
-    ratio, R, k, _, _, newton = jax.lax.while_loop(cond, step, init)
-    # Evaluate where the loop stopped: the reported state is the one the criterion judged.
-    dev, eq = deviation_at(ratio, R)
-    ok = eq.converged & eq.stable
-    residual = jnp.abs(dev - target_rad)
+    fit = fit_gaze(activations, lambda k: with_force_ratio(patient, muscle_mask, k), 1.0,
+                   (lo, hi), target_rad, patient.side, max_step=MAX_STEP,
+                   tolerance_rad=ANGLE_TOLERANCE_RAD, step_tolerance=0.0)
+    ratio = fit.value
+    ok = (fit.status != Status.INNER_FAILED) & (fit.status != Status.DIVERGED)
+    residual = fit.residual
     at_bound = (ratio <= lo) | (ratio >= hi)
-    status = first_status((~ok, Status.INNER_FAILED),
-                          (~(residual <= 10 * ANGLE_TOLERANCE_RAD) & at_bound, Status.AT_BOUND),
-                          (~(residual <= 10 * ANGLE_TOLERANCE_RAD), Status.MAX_ITERATIONS))
-    return SolverResult(ratio, status, k, residual,
-                        PathologyFitInfo(eq.rotation, dev, newton + eq.iterations, ok, at_bound))
+    off = ~(residual <= 10 * ANGLE_TOLERANCE_RAD)
+    status = first_status((~ok, Status.INNER_FAILED), (off & at_bound, Status.AT_BOUND),
+                          (off, Status.MAX_ITERATIONS))
+    return SolverResult(ratio, status, fit.iterations, residual,
+                        PathologyFitInfo(fit.rotation, horizontal_deviation(fit.rotation, patient),
+                                         fit.iterations, ok, at_bound))
 
 
 # ----------------------------------------------------------------------------- comitant
