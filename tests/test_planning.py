@@ -188,9 +188,11 @@ def test_plan_runs_on_every_shipped_variant(variant):
 
 def test_closed_form_pathology_slope_equals_autodiff_through_the_equilibrium(patient,
                                                                               healthy_activations):
-    """pathology.deviation_slope (the IFT in closed form, what the Newton uses) against
-    forward-mode differentiation through equilibrium's implicit tangent."""
-    from pineye.surgery.pathology import deviation_slope
+    """dD/dk by the implicit function theorem with the closed-form dD/ddelta
+    (solvers.equilibrium.deviation_derivative, deviation_gradient: the row fit_gaze's Newton
+    system uses) against forward-mode differentiation through equilibrium's implicit
+    tangent."""
+    from pineye.solvers.equilibrium import deviation_derivative
 
     for k in (1.0, 2.3):
         def D(ratio):
@@ -199,7 +201,9 @@ def test_closed_form_pathology_slope_equals_autodiff_through_the_equilibrium(pat
 
         _, autodiff = jax.jvp(D, (jnp.asarray(k),), (jnp.asarray(1.0),))
         eq = equilibrium(healthy_activations, with_force_ratio(patient, LR, k))
-        closed = deviation_slope(eq, healthy_activations, patient, LR, k)
+        closed = deviation_derivative(eq, healthy_activations,
+                                      lambda r: with_force_ratio(patient, LR, r),
+                                      jnp.asarray(k), patient.side)
         assert float(closed) == pytest.approx(float(autodiff), rel=1e-10)
 
 

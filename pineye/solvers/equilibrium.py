@@ -184,9 +184,19 @@ def deviation_derivative(eq, activations, patient_at, x, side):
     _, dtau = jax.jvp(lambda y: net_torque(R, activations, patient_at(y)), (x,),
                       (jnp.ones_like(x),))
     d_delta = -jnp.linalg.solve(eq.jacobian, dtau)
+    return jnp.dot(deviation_gradient(R, side), d_delta)
+
+
+def deviation_gradient(R, side):
+    r""":math:`\partial D/\partial\delta` (rad per rad, (3,)): the horizontal deviation's
+    gradient with respect to a head-frame rotation :math:`\delta` of the gaze R, in closed
+    form: with :math:`g = R e_x` and :math:`dg = \delta \times g`,
+    :math:`dD = s (g_x dg_z - g_z dg_x) / (g_x^2 + g_z^2)
+    = s (g_x g_y \delta_x - (g_x^2 + g_z^2) \delta_y + g_y g_z \delta_z) / (g_x^2 + g_z^2)`,
+    s = ``side``."""
     g = R[:, 0]
-    dg = jnp.cross(d_delta, g)
-    return side * (g[0] * dg[2] - g[2] * dg[0]) / (g[0] ** 2 + g[2] ** 2)
+    norm = g[0] ** 2 + g[2] ** 2
+    return side * jnp.array([g[0] * g[1], -norm, g[1] * g[2]]) / norm
 
 
 def _equilibrium_deviation(activations, patient, R0):
@@ -224,7 +234,7 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
     abducted, ``side`` +1 right / -1 left). Each pass evaluates, in one vmapped
     forward-mode sweep, :math:`\tau`, its rotation Jacobian J (N·m/rad) and
     :math:`\partial\tau/\partial x`, with :math:`\partial D/\partial\delta` in closed form
-    (:func:`deviation_derivative`'s), and solves the 4 x 4 Newton system
+    (:func:`deviation_gradient`), and solves the 4 x 4 Newton system
 
     .. math:: \begin{pmatrix} J & \partial_x\tau \\ \partial_\delta D & 0 \end{pmatrix}
               \begin{pmatrix}\delta \\ \Delta x\end{pmatrix}
@@ -261,16 +271,11 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
             *tangents)
         return taus[0], columns[:3].T, columns[3]
 
-    def deviation_row(R):
-        g = R[:, 0]
-        norm = g[0] ** 2 + g[2] ** 2
-        return side * jnp.array([g[0] * g[1], -norm, g[1] * g[2]]) / norm
-
     def body(state):
         x, R, k, _, _, _, _, _, _ = state
         tau, J, dtau_dx = sweep(R, x)
         dev = side * fick_from_rotation(R)[0] - target_rad
-        row = deviation_row(R)
+        row = deviation_gradient(R, side)
         M = jnp.block([[J, dtau_dx[:, None]], [row[None, :], jnp.zeros((1, 1))]])
         z = -jnp.linalg.solve(M, jnp.concatenate([tau, dev[None]]))
         capped = jnp.clip(z[3], -max_step, max_step)

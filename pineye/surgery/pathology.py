@@ -5,8 +5,8 @@ horizontal rectus is scaled, :math:`F_{max,m} = k F^0_{max,m}`, until the equili
 shows the measured horizontal deviation: :math:`D(k) = \theta_{target}` with
 D the Fick horizontal angle of :math:`R^*(k)` (rad, + = abduction). Newton's method on the
 equilibrium and k together (:func:`pineye.solvers.equilibrium.fit_gaze`: the torque's
-rotation Jacobian and :math:`\partial\tau/\partial k` from one forward-mode sweep a pass;
-:func:`deviation_slope` gives dD/dk at an equilibrium by the implicit function theorem);
+rotation Jacobian and :math:`\partial\tau/\partial k` from one forward-mode sweep a pass,
+:math:`\partial D/\partial\delta` in closed form);
 steps are limited to ``MAX_STEP`` and k is kept in ``FORCE_RATIO_RANGE``.
 
 ``FORCE_RATIO_RANGE = (0.25, 4.0)``: a muscle at a quarter of, or four times, its nominal
@@ -22,7 +22,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..solvers.equilibrium import deviation_derivative, fit_gaze
+from ..solvers.equilibrium import fit_gaze
 from ..model.innervation import composed_command
 from ..model.rotations import fick_from_rotation
 from ..errors import Status
@@ -60,19 +60,6 @@ def with_force_ratio(patient, muscle_mask, ratio):
 def horizontal_deviation(R, patient):
     """Fick horizontal angle (rad), + = abduction for either eye."""
     return patient.side * fick_from_rotation(R)[0]
-
-
-def deviation_slope(eq, activations, patient, muscle_mask, ratio=1.0):
-    r"""dD/dk (rad per unit of k) at an equilibrium of the eye whose masked muscle has
-    ``ratio`` x its nominal F_max (``patient`` is the nominal eye), by the implicit function
-    theorem: :func:`pineye.solvers.equilibrium.deviation_derivative` with x = k (exact for
-    either force law: under the LTI law the tension's stiffness term K (L - L_p) does not
-    scale with F_max, so the torque is not proportional to it). Same value as forward-mode
-    differentiation through :func:`pineye.solvers.equilibrium.equilibrium` (tested).
-    """
-    return deviation_derivative(eq, activations,
-                                lambda k: with_force_ratio(patient, muscle_mask, k),
-                                jnp.asarray(ratio, dtype=float), patient.side)
 
 
 def fit_force_ratio(patient, activations, muscle_mask, target_rad,
