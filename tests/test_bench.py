@@ -33,7 +33,7 @@ ROWS = (
     "gradient Newton steps",
     "compute cost, batched",
     "same plan: max |dr| / max rel |dk|",
-    "peak memory: benchmark process (ru_maxrss)",
+    "peak memory: benchmark process (VmHWM)",
     "peak Python heap, 3-patient batch (tracemalloc)",
     "machine:", "versions: python", "model: bundled", "jax", "jaxlib", "pinocchio", "proxsuite", "numpy",
 )
@@ -152,3 +152,23 @@ def test_reference_is_run_with_the_same_sizes_and_shown_as_ratios(bench):
     ratios = {r["figure"]: r["ratio"] for r in bench.reference_ratios(this, ref)}
     assert ratios == {"warm full plan, median": 2.0, "batch of patients, warm": 0.5,
                       "peak memory of the benchmark process": 2.0}
+
+
+def test_the_launcher_s_children_report_their_own_peak_memory(bench):
+    """The reference benchmark is started by a launcher made while the benchmark is small:
+    Linux keeps ru_maxrss across fork and exec, so a child of a grown process would report
+    the parent's peak as its own; the launcher's child does not, and peak_rss_mb (VmHWM)
+    is this process's own."""
+    import os
+    import sys
+
+    launcher = bench.start_launcher()
+    ballast = bytearray(400 * 1024 * 1024)
+    for i in range(0, len(ballast), 4096):
+        ballast[i] = 1
+    probe = "import resource; print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)"
+    code, out, _ = bench.run_launched(launcher, [sys.executable, "-c", probe], dict(os.environ),
+                                      os.getcwd())
+    assert code == 0 and int(out) < 300  # MB: its own, not this process's 400+
+    assert bench.peak_rss_mb() >= 400
+    del ballast

@@ -15,7 +15,7 @@ Measures, on this machine, in one run:
 - fresh command-line processes (``python -m pineye``): ``--help``, ``plan --help``, ``plan``
   on an empty and on a filled compilation cache, and ``serve`` until its ``/healthz`` says
   warm (twice on that cache: the first start compiles the page's other procedures);
-- peak memory (ru_maxrss of this process and of the cold-start process; tracemalloc peak of
+- peak memory (VmHWM of this process, ru_maxrss of the cold-start process; tracemalloc peak of
   the Python heap during one batch).
 
 Nothing is asserted: the numbers are printed (``--json`` for machine-readable output,
@@ -273,24 +273,50 @@ def measure_serve(env: dict) -> float:
             proc.wait()
 
 
-def measure_reference(python: str, argv: list[str]) -> dict:
+# A process that runs one command for the benchmark and reports its output (a JSON line in,
+# one out): started before the benchmark grows, so that what it starts does not inherit the
+# benchmark's peak RSS (Linux keeps a process's ru_maxrss across fork and exec: a child of a
+# 1 GB process reports at least 1 GB as its own peak).
+_LAUNCHER = ("import json, subprocess, sys\n"
+             "job = json.loads(sys.stdin.readline())\n"
+             "p = subprocess.run(job['argv'], env=job['env'], cwd=job['cwd'],\n"
+             "                   capture_output=True, text=True)\n"
+             "sys.stdout.write(json.dumps([p.returncode, p.stdout, p.stderr]))\n")
+
+
+def start_launcher() -> subprocess.Popen:
+    """The launcher (above) waiting for its command; start it while this process is small."""
+    return subprocess.Popen([sys.executable, "-c", _LAUNCHER], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+
+
+def run_launched(launcher: subprocess.Popen, argv: list[str], env: dict, cwd: str):
+    """(return code, stdout, stderr) of ``argv`` run by ``launcher`` (one command each)."""
+    out, _ = launcher.communicate(json.dumps({"argv": argv, "env": env, "cwd": cwd}) + "\n")
+    return json.loads(out)
+
+
+def measure_reference(python: str, argv: list[str],
+                      launcher: subprocess.Popen | None = None) -> dict:
     """The reference code's own benchmark (``python -m pineye bench --json`` of the
     interpreter whose environment holds it), run with the same sizes in this run; its JSON.
     It runs in the caller's environment: XLA_FLAGS as they were before :mod:`pineye.model`
-    added its flag (the reference code makes its own choice of XLA flags)."""
+    added its flag (the reference code makes its own choice of XLA flags). ``launcher``: a
+    :func:`start_launcher` process started at the beginning of the run, which starts it (so
+    that its peak memory is its own); None: started from this process."""
     from pineye.model import CALLERS_XLA_FLAGS
 
     code = "import sys; from pineye.cli import main; sys.exit(main(sys.argv[1:]))"
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "XLA_FLAGS")}
     if CALLERS_XLA_FLAGS is not None:
         env["XLA_FLAGS"] = CALLERS_XLA_FLAGS
-    proc = subprocess.run([python, "-c", code, "bench", *argv, "--json"], env=env,
-                          capture_output=True, text=True, cwd=tempfile.gettempdir())
-    if proc.returncode != 0:
-        raise SolverError(f"the reference benchmark ({python}) failed ({proc.returncode}): "
-                          f"{proc.stderr[-500:]}")
-    text = proc.stdout
-    return json.loads(text[text.index("{"):])
+    command = [python, "-c", code, "bench", *argv, "--json"]
+    returncode, stdout, stderr = run_launched(launcher or start_launcher(), command, env,
+                                              tempfile.gettempdir())
+    if returncode != 0:
+        raise SolverError(f"the reference benchmark ({python}) failed ({returncode}): "
+                          f"{stderr[-500:]}")
+    return json.loads(stdout[stdout.index("{"):])
 
 
 def _at(tree, path):
@@ -551,6 +577,16 @@ def measure_sensitivity(wait_s: float = 0.0, poll_s: float = 5.0):
 
 
 def peak_rss_mb() -> float:
+    """This process's peak resident memory (MB): VmHWM of /proc/self/status (this process's
+    own, from its exec on), else ru_maxrss (which on Linux also counts the peak of the
+    process it was forked from)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -560,6 +596,16 @@ def peak_rss_mb() -> float:
 
 
 def run(options) -> dict:
+    launcher = start_launcher() if getattr(options, "reference", None) is not None else None
+    try:
+        return _run(options, launcher)
+    finally:
+        if launcher is not None and launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+
+
+def _run(options, launcher) -> dict:
     from pineye.surgery import arguments, calibrations
     from pineye.solvers.activation import DEFAULT_ALPHA
 
@@ -597,7 +643,7 @@ def run(options) -> dict:
     results["reference"] = None
     if getattr(options, "reference", None) is not None:
         argv = reference_argv(options)
-        ref = measure_reference(str(options.reference), argv)
+        ref = measure_reference(str(options.reference), argv, launcher)
         results["reference"] = {"python": str(options.reference), "argv": argv,
                                 "load_average_at_start": ref.get("machine", {}).get(
                                     "load_average_at_start", []),
@@ -775,7 +821,7 @@ def format_table(r: dict) -> str:
             "yes" if bl["same_plan"] else "NO")
 
     mem = r["memory"]
-    row("peak memory: benchmark process (ru_maxrss)", f"{mem['benchmark_process_max_rss_mb']:.0f} MB",
+    row("peak memory: benchmark process (VmHWM)", f"{mem['benchmark_process_max_rss_mb']:.0f} MB",
         "<= 1 GB", _met(mem["benchmark_process_max_rss_mb"], TARGETS["memory_mb"]))
     if cold is not None:
         row("peak memory: cold-start process (ru_maxrss)", f"{cold['max_rss_mb']:.0f} MB")
@@ -799,8 +845,8 @@ def format_table(r: dict) -> str:
         fmt(("metric", "value", "target", "met")),
         fmt(tuple("-" * w for w in widths)),
     ]
-    notes.append("tracemalloc sees Python objects only, not XLA's buffers (those are in "
-                 "ru_maxrss)")
+    notes.append("tracemalloc sees Python objects only, not XLA's buffers (those are in the "
+                 "peak RSS)")
     footer = [""] + [f"note: {n}" for n in notes] + [
         f"benchmark wall time {r['benchmark_wall_s']:.1f} s"]
     ref = r.get("reference")
