@@ -457,7 +457,6 @@ def measure_baseline(n: int, lo: float = 15.0, hi: float = 35.0, cost_batch: int
             "baseline_equilibrium_solves": b.pathology_equilibrium_solves,
             "gradient_torque_passes": work.torque_passes,
             "gradient_pathology_iterations": work.pathology_iterations,
-            "gradient_equilibrium_solves": work.equilibrium_solves,
             "gradient_equilibrium_newton_iterations": work.equilibrium_newton_iterations,
             "gradient_recession_iterations": work.recession_iterations,
             "recession_difference_mm": abs(b.recession_mm - p.recession_mm),

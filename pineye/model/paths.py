@@ -66,13 +66,22 @@ def with_paths(patient, name: str):
     name = check_paths(name)
     law = patient.law
     if name == "wrapped" and law.wrapped_reference_fibre_length is None:
-        lengths = primary_lengths(patient, paths="wrapped")
-        parts = (lengths, patient.tendon_slack_length, patient.optimal_fibre_length)
-        if not any(isinstance(x, jax.core.Tracer) for x in parts):
-            parts = [np.asarray(x) for x in parts]  # on the host: no eager programs
         patient = patient.replace(law=dataclasses.replace(
-            law, wrapped_reference_fibre_length=device_array(normalised_fibre_length(*parts))))
+            law, wrapped_reference_fibre_length=device_array(
+                primary_fibre_lengths(patient, "wrapped"))))
     return patient.replace(paths=name)
+
+
+def primary_fibre_lengths(patient, paths: str):
+    """The LTI law's reference on the path choice ``paths`` (:mod:`pineye.model.forcelaw`):
+    the fibre lengths over l_opt (6,) of :func:`primary_path_lengths`, rigid tendons
+    (:func:`pineye.model.muscle.normalised_fibre_length`); numpy for a concrete patient (no
+    eager programs on the host), JAX for a traced one."""
+    parts = (primary_lengths(patient, paths=paths), patient.tendon_slack_length,
+             patient.optimal_fibre_length)
+    if not any(isinstance(x, jax.core.Tracer) for x in parts):
+        parts = [np.asarray(x) for x in parts]
+    return normalised_fibre_length(*parts)
 
 
 class Segments(NamedTuple):

@@ -42,8 +42,8 @@ from . import globe
 from ..arrays import device_array
 from .forcelaw import DEFAULT_FORCE_LAW, ForceLaw, make_force_law
 from .objective import ActivationObjective, make_objective
-from .paths import DEFAULT_PATHS, check_paths, primary_lengths, with_paths
-from .muscle import ForceLengthCurves, load_curves, normalised_fibre_length
+from .paths import DEFAULT_PATHS, check_paths, primary_fibre_lengths, with_paths
+from .muscle import ForceLengthCurves, load_curves
 from ..errors import InputError, PatientFileError
 
 MUSCLES: tuple[str, ...] = ("LR", "MR", "SR", "IR", "SO", "IO")
@@ -491,8 +491,7 @@ def patient_from_model(model: pin.Model, spec: PatientSpec, curves: ForceLengthC
         objective=make_objective(),
         paths=check_paths(paths),
     )
-    straight = normalised_fibre_length(np.asarray(primary_lengths(patient, paths="straight")),
-                                       slack, l_opt)
+    straight = primary_fibre_lengths(patient, "straight")
     patient = patient.replace(law=make_force_law(force_law, straight), paths="straight")
     return with_paths(patient, paths)  # on wrapped paths: their reference computed there
 

@@ -70,6 +70,14 @@ def max_stiffness_eigenvalue(J):
     return jnp.max(jnp.linalg.eigvalsh(0.5 * (J + J.T)))
 
 
+def rotated(R, delta):
+    r"""R after the head-frame rotation ``delta`` (rad), capped at ``MAX_STEP_RAD``:
+    :math:`\exp(\hat\delta) R`, orthonormalised (the Newton step of every gaze solve)."""
+    size = jnp.linalg.norm(delta)
+    delta = delta * jnp.minimum(1.0, MAX_STEP_RAD / jnp.maximum(size, 1e-300))
+    return orthonormalise(exp_so3(delta) @ R)
+
+
 def _newton(activations, patient, R0, tolerance=TORQUE_TOLERANCE_NM):
     """Newton on SO(3) (module docstring). Each pass evaluates tau and J at R and, unless R
     has converged (or the iteration limit is reached, or tau is not finite), steps: one
@@ -93,10 +101,7 @@ def _newton(activations, patient, R0, tolerance=TORQUE_TOLERANCE_NM):
         tau, J = torque_and_jacobian(R, activations, patient)
         norm = jnp.linalg.norm(tau)
         step = (norm > tolerance) & (k < TOLERANCES.max_iterations) & jnp.isfinite(norm)
-        delta = -jnp.linalg.solve(J, tau)
-        size = jnp.linalg.norm(delta)
-        delta = delta * jnp.minimum(1.0, MAX_STEP_RAD / jnp.maximum(size, 1e-300))
-        R = jnp.where(step, orthonormalise(exp_so3(delta) @ R), R)
+        R = jnp.where(step, rotated(R, -jnp.linalg.solve(J, tau)), R)
         return R, tau, J, k + step.astype(k.dtype), ~step
 
     init = (R0, jnp.zeros(3), jnp.eye(3), jnp.asarray(0, dtype=jnp.int32), jnp.asarray(False))
@@ -243,7 +248,7 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
     :math:`\Delta x` is capped at ``max_step`` and kept in ``x_range``; where that cap or a
     bound changes it, :math:`\delta = -J^{-1}(\tau + \partial_x\tau\,\Delta x)` (the
     equilibrium's own Newton step at the x taken); :math:`\delta` is capped at
-    ``MAX_STEP_RAD``. It stops at a point whose equilibrium holds (:math:`|\tau| \le`
+    ``MAX_STEP_RAD`` (:func:`rotated`). It stops at a point whose equilibrium holds (:math:`|\tau| \le`
     ``torque_tolerance``) and whose |D - target| <= ``tolerance_rad``, or whose next x-step
     is below ``step_tolerance`` (the equilibrium's tolerance leaves D a noise floor; x
     pinned at a bound has no step either): the reported point is the last one evaluated.
@@ -272,7 +277,7 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
         return taus[0], columns[:3].T, columns[3]
 
     def body(state):
-        x, R, k, _, _, _, _, _, _ = state
+        x, R, k, _, _, _, _ = state
         tau, J, dtau_dx = sweep(R, x)
         dev = side * fick_from_rotation(R)[0] - target_rad
         row = deviation_gradient(R, side)
@@ -283,21 +288,19 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
         limited = (capped != z[3]) | (new_x != x + capped)
         dx = new_x - x
         delta = jnp.where(limited, -jnp.linalg.solve(J, tau + dtau_dx * dx), z[:3])
-        size = jnp.linalg.norm(delta)
-        delta = delta * jnp.minimum(1.0, MAX_STEP_RAD / jnp.maximum(size, 1e-300))
         norm = jnp.linalg.norm(tau)
         held = norm <= torque_tolerance
         done = held & ((jnp.abs(dev) <= tolerance_rad) | (jnp.abs(dx) <= step_tolerance))
         finite = jnp.isfinite(norm) & jnp.isfinite(dev)
         go = ~done & (k < TOLERANCES.max_iterations) & finite
-        R = jnp.where(go, orthonormalise(exp_so3(delta) @ R), R)
+        R = jnp.where(go, rotated(R, delta), R)
         x = jnp.where(go, new_x, x)
-        return x, R, k + go.astype(k.dtype), dev, norm, J, dx, done, ~go
+        return x, R, k + go.astype(k.dtype), dev, norm, J, ~go
 
     x0 = jnp.clip(jnp.asarray(x0, dtype=float), lo, hi)
     init = (x0, R0, jnp.asarray(0, dtype=jnp.int32), jnp.asarray(jnp.inf), jnp.asarray(jnp.inf),
-            jnp.eye(3), jnp.asarray(jnp.inf), jnp.asarray(False), jnp.asarray(False))
-    x, R, k, dev, norm, J, dx, done, _ = jax.lax.while_loop(lambda s: ~s[8], body, init)
+            jnp.eye(3), jnp.asarray(False))
+    x, R, k, dev, norm, J, _ = jax.lax.while_loop(lambda s: ~s[6], body, init)
     eig = max_stiffness_eigenvalue(J)
     residual = jnp.abs(dev)
     off = ~(residual <= 10 * tolerance_rad)

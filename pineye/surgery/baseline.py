@@ -384,21 +384,16 @@ class GradientWork:
 
     pathology_iterations: int  # joint Newton passes on (gaze, k) (fit_gaze)
     equilibrium_newton_iterations: int  # torque sweeps of the fit: one a pass
-    equilibrium_solves: int  # whole equilibrium solves nested in the fit (none: it is joint)
     recession_iterations: int  # the recession fit's steps (Gauss-Newton on r, then fit_gaze)
     force_ratio: float  # the fitted force ratio (the plan's)
 
     @property
     def torque_passes(self) -> int:
-        """Forward-mode net-torque passes: each pass of the joint Newton on (gaze, k)
-        evaluates the torque, its rotation Jacobian (3 passes) and its k-derivative (1);
-        a whole equilibrium solve (none in this fit) evaluates torque and Jacobian (3 passes)
-        once at the start and once per Newton iteration; each recession step is counted as
-        1 pass (its Gauss-Newton steps are; its joint passes cost 4), plus 1 primal for the
-        final residual."""
-        joint = 4 * self.equilibrium_newton_iterations
-        nested = 3 * self.equilibrium_solves
-        return joint + nested + self.recession_iterations + 1
+        """Forward-mode net-torque passes: each torque sweep of the joint Newton on
+        (gaze, k) evaluates the torque, its rotation Jacobian (3 passes) and its
+        k-derivative (1); each recession step is counted as 1 pass (its Gauss-Newton steps
+        are; its joint passes cost 4), plus 1 primal for the final residual."""
+        return 4 * self.equilibrium_newton_iterations + self.recession_iterations + 1
 
 
 def gradient_pipeline_work(patient, activations, mask, target_rad, recession_iterations: int,
@@ -408,5 +403,5 @@ def gradient_pipeline_work(patient, activations, mask, target_rad, recession_ite
     fit = jit_fit_force_ratio(patient, jnp.asarray(activations), jnp.asarray(mask),
                            jnp.asarray(target_rad))
     k = int(fit.iterations)
-    return GradientWork(k, int(fit.equilibrium_iterations), 0, int(recession_iterations),
+    return GradientWork(k, int(fit.equilibrium_iterations), int(recession_iterations),
                         float(fit.force_ratio))

@@ -34,7 +34,6 @@ import jax.numpy as jnp
 from ..model.globe import angle_for_arc, arc_length, plane_section, point_on_section
 from ..model.insertions import recessed, recession_chord, with_insertion  # noqa: F401  (the surgical names)
 from ..model.plant import net_torque
-from ..model.rotations import fick_from_rotation
 from ..units import NMM_PER_NM
 from ..errors import Status
 from ..solving import TOLERANCES, SolverResult, first_status

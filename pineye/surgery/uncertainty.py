@@ -500,18 +500,15 @@ def _nominal(st: _Setting, resection_mm: float = 0.0):
     if resection_mm == 0.0:
         out, path = run_plan_program(st.pm, st.muscle, st.kind, st.target_pd, st.cap_mm,
                                      st.pathology, st.alpha, st.tone)
-    if path is not None:
-        rec = out.recession
-        sick = with_force_ratio(st.pm.patient, jnp.asarray(path.pathology_mask),
-                                path.force_ratio)
-    else:  # the program's answer is not used: its QP failed, or the eye is resected first
+    from_program = path is not None
+    if not from_program:  # its QP failed, or the eye is resected first
         act = healthy_activations(st.pm, alpha=st.alpha, tone=st.tone).activations
         path = explain_deviation(st.pm, act, st.muscle, st.kind, st.target_pd, st.pathology,
                                  alpha=st.alpha, tone=st.tone, solver="proxsuite")
-        sick = with_force_ratio(st.pm.patient, jnp.asarray(path.pathology_mask),
-                                path.force_ratio)
-        rec = jit_fit_recession(resected(sick, st.ant_mask, resection_mm * MM),
-                                jnp.asarray(path.activations), st.op_mask)
+    sick = with_force_ratio(st.pm.patient, jnp.asarray(path.pathology_mask), path.force_ratio)
+    rec = out.recession if from_program else jit_fit_recession(
+        resected(sick, st.ant_mask, resection_mm * MM), jnp.asarray(path.activations),
+        st.op_mask)
     r_mm, why = read_recession_fit(rec)
     if why is not None:
         raise NoSolutionError(f"{st.muscle} recession for {st.target_pd:g} PD in this eye: {why}",
