@@ -115,16 +115,18 @@ def _newton(activations, patient, R0, tolerance=TORQUE_TOLERANCE_NM):
 
 
 @jax.custom_jvp
-def _with_implicit_tangent(R_star, activations, patient):
+def _with_implicit_tangent(R_star, J, activations, patient):
     return R_star
 
 
 @_with_implicit_tangent.defjvp
 def _implicit_jvp(primals, tangents):
-    R, a, p = primals
-    _, da, dp = tangents
+    """The implicit tangent at the solution R with the Newton solve's own Jacobian J there
+    (the loop's last evaluation is at the rotation it returns): one forward-mode torque
+    derivative along (da, dp), no second torque Jacobian."""
+    R, J, a, p = primals
+    _, _, da, dp = tangents
     _, dtau = jax.jvp(lambda a_, p_: net_torque(R, a_, p_), (a, p), (da, dp))
-    _, J = torque_and_jacobian(R, a, p)
     d_delta = -jnp.linalg.solve(J, dtau)
     return R, hat(d_delta) @ R
 
@@ -137,7 +139,8 @@ def equilibrium(activations, patient, R0=None) -> Equilibrium:
     """
     R0 = jnp.eye(3) if R0 is None else jax.lax.stop_gradient(R0)
     eq = _newton(jax.lax.stop_gradient(activations), jax.lax.stop_gradient(patient), R0)
-    R = _with_implicit_tangent(jax.lax.stop_gradient(eq.rotation), activations, patient)
+    R = _with_implicit_tangent(jax.lax.stop_gradient(eq.rotation),
+                               jax.lax.stop_gradient(eq.aux.jacobian), activations, patient)
     return eq._replace(value=R)
 
 
