@@ -69,7 +69,8 @@ class RecessionFitInfo(NamedTuple):
     (the last equilibrium did not converge), MAX_ITERATIONS (the iteration limit, or a
     stagnated Newton step, reached with |D| above 10 times the tolerance)."""
 
-    residual_torque_nm: jax.Array  # (3,) tau_net at primary gaze after r*
+    rotation: jax.Array  # (3, 3) the equilibrium after r* (globe -> head), from stage 2
+    residual_torque_nm: jax.Array  # |tau_net| there (N·m)
     at_bound: jax.Array  # r* pinned at a bound of RECESSION_SEARCH_RANGE_M
     value_name = "recession_m"
 
@@ -150,7 +151,6 @@ def fit_recession(patient, activations, muscle_mask,
     phi, j, dev = fit.value, fit.iterations, fit.residual
     eq_ok = fit.status != Status.INNER_FAILED
     r = arc_length(patient.semi_axes, u, v, phi)
-    residual = primary_torque_after(patient, activations, muscle_mask, r)
     off = jnp.abs(dev) > 10 * tolerance_rad
     at_bound = (phi >= phi_hi) | ((phi <= phi_lo) & off)
     status = first_status((~jnp.isfinite(r) | (fit.status == Status.DIVERGED), Status.DIVERGED),
@@ -158,4 +158,4 @@ def fit_recession(patient, activations, muscle_mask,
                           (~eq_ok, Status.INNER_FAILED),
                           (~(size <= STEP_TOLERANCE_M / radius) | off, Status.MAX_ITERATIONS))
     return SolverResult(r, status, k + j, jnp.abs(dev),
-                        RecessionFitInfo(residual, at_bound))
+                        RecessionFitInfo(fit.rotation, fit.residual_torque_nm, at_bound))
