@@ -236,18 +236,23 @@ def test_eso_tornado_has_the_gradient_column():
         assert b.gradient_mm == pytest.approx(half, rel=0.1), b.parameter
 
 
-def test_simulated_doses_are_the_shown_ones_padded_to_one_shape():
+def test_simulated_doses_are_the_shown_ones_padded_to_whole_blocks():
     shown = uncertainty.candidate_doses(9.5, 10.0, 1.0)
     padded = uncertainty.simulated_doses(shown, 10.0, 1.0)
-    # the default window (2.5 mm) holds 11 grid doses: every smaller window has that shape
+    # the default window (2.5 mm) holds 11 grid doses: every window is simulated in blocks
+    # of that shape, so one compiled program serves them all
+    assert uncertainty.dose_block(10.0) == 11
     assert list(padded) == [8.5, 9.0, 9.5, 10.0] + [10.0] * 7
     assert len(uncertainty.simulated_doses(uncertainty.candidate_doses(5.0, 10.0, 0.0),
                                            10.0, 0.0)) == 11
     assert len(uncertainty.simulated_doses(uncertainty.candidate_doses(5.0, 10.0, 4.0),
-                                           10.0, 4.0)) == 17
+                                           10.0, 4.0)) == 22  # 17 doses: two blocks
     every = uncertainty.candidate_doses(5.0, 10.0, None)
-    assert list(uncertainty.simulated_doses(every, 10.0, None)) == list(every)
-    # never more doses than the grid holds up to the cap
+    assert every.size == 20
+    padded = uncertainty.simulated_doses(every, 10.0, None)
+    assert list(padded) == list(every) + [10.0] * 2
+    # never a block larger than the grid holds up to the cap
+    assert uncertainty.dose_block(2.0) == 4
     assert len(uncertainty.simulated_doses(uncertainty.candidate_doses(1.0, 2.0, 2.5),
                                            2.0, 2.5)) == 4
 
