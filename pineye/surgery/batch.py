@@ -78,7 +78,8 @@ def stack_patients(patients) -> Patient:
     patients = list(patients)
     if not patients:
         raise InputError("no patients to stack")
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *patients)
+    # stacked on the host (numpy): no compiled stack per leaf shape
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *patients)
 
 
 def batch_size(patients: Patient) -> int:
@@ -90,7 +91,9 @@ def patient_at(patients: Patient, i: int) -> Patient:
     return jax.tree.map(lambda x: x[i], patients)
 
 
-_perturbed_batch = jax.jit(jax.vmap(perturbed_patient, in_axes=(None, 0, None, None)))
+#: the perturbed batch made split over the CPU devices, as the batched programs that read it
+#: take it (made on one device, each of those calls would first re-split every leaf)
+_perturbed_batch = jax.jit(vmap_over_devices(perturbed_patient, (None, 0, None, None)))
 
 
 @dataclass(frozen=True)
@@ -131,7 +134,7 @@ def virtual_patients(base: Patient, n: int, *, kind: str = "exo", seed: int = 0,
     deltas = z * sd_vec
     deviations = rng.uniform(lo, hi, size=n)
     operated = OPERATED[kind]
-    patients = _perturbed_batch(base, jnp.asarray(deltas), muscle_mask(operated),
+    patients = _perturbed_batch(base, deltas, muscle_mask(operated),
                                 muscle_mask(ANTAGONIST[operated]))
     return VirtualCohort(patients, deviations, kind, deltas, int(seed),
                          physical_patients(patients))
@@ -144,8 +147,8 @@ def physical_patients(patients: Patient) -> np.ndarray:
 
 
 def muscle_mask(muscle: str):
-    """The one-hot (6,) selector of ``muscle``."""
-    return jnp.eye(len(MUSCLES))[MUSCLES.index(muscle)]
+    """The one-hot (6,) selector of ``muscle`` (numpy: a constant, no device program)."""
+    return np.eye(len(MUSCLES))[MUSCLES.index(muscle)]
 
 
 # ----------------------------------------------------------------------------- compiled core
@@ -288,7 +291,7 @@ def plan_batch(patients: Patient, deviations_pd, kind: str = "exo", *,
     t2 = time.perf_counter()
 
     sign = 1.0 if kind == "exo" else -1.0
-    targets = jnp.asarray(sign * np.arctan(dev / 100.0))
+    targets = sign * np.arctan(np.asarray(dev, dtype=float) / 100.0)
     acts_j = jnp.asarray(acts)
     fit = ready(batched_fit_force_ratio(patients, acts_j, mask, targets))
     t3 = time.perf_counter()
@@ -337,7 +340,7 @@ def _plan_batch_program(patients, dev, kind, muscle, alpha, tone, t_start):
 
     mask = np.asarray(muscle_mask(muscle))
     sign = 1.0 if kind == "exo" else -1.0
-    targets = jnp.asarray(sign * np.arctan(dev / 100.0))
+    targets = sign * np.arctan(np.asarray(dev, dtype=float) / 100.0)
     out = jax.device_get(batched_plan_recession(
         patients, targets, mask, mask, np.asarray(FORCE_RATIO_RANGE), alpha, float(tone),
         comitant=False, check=True))
@@ -385,14 +388,14 @@ def batch_activations(patients: Patient, *, alpha: float = DEFAULT_ALPHA, tone: 
         acts, act_ok = np.array(x), np.array(ok)
         targets = None  # formed below only if some patient falls back to the QP solver
     else:  # every QP through solve_activation_qp (another back-end is never bypassed)
-        A, b, targets = jax.device_get(_batched_gaze_qp(jnp.eye(3), patients, float(tone)))
+        A, b, targets = jax.device_get(_batched_gaze_qp(np.eye(3), patients, float(tone)))
         acts, act_ok = np.full((n, len(MUSCLES)), float(tone)), np.zeros(n, dtype=bool)
     t1 = time.perf_counter()
     iters = np.zeros(n, dtype=int)
     todo = np.flatnonzero(~act_ok)
     if len(todo) and targets is None:
         # the tone targets of the patients' objectives, for the patients solved one by one
-        targets = np.asarray(_batched_gaze_qp(jnp.eye(3), patients, float(tone))[2])
+        targets = np.asarray(_batched_gaze_qp(np.eye(3), patients, float(tone))[2])
     for i in tqdm(todo, desc="activation QPs", disable=not progress, leave=False):
         try:
             res = solve_activation_qp(A[i], b[i], alpha=alpha, tone=tone, solver=solver,

@@ -89,7 +89,7 @@ from ..units import MM, pd_from_rad, rad_from_pd
 from . import batch
 from .operations import GRID_MM, MAX_RESECTION_MM, on_grid, recession_cap_mm
 from .cases import patient_label
-from .kernels import jit_fit_recession, resected
+from .kernels import jit_fit_recession, jit_resected, jit_with_force_ratio, resected
 from .procedures import PROCEDURES
 from .pathology import (DEFAULT_PATHOLOGY, aligned_command, check_pathology,
                         horizontal_deviation, pathological_muscle, ratio_range_for,
@@ -196,11 +196,14 @@ DRAW_RECESSION_TOLERANCE_RAD = 1e-9
 
 
 @jax.jit
-def _batched_recession_from(sick, activations, mask, start_m):
-    """Each draw's exact r* (surgery.recession.fit_recession), started at ``start_m``."""
-    return vmap_over_devices(lambda p, a, s, m: fit_recession(
-        p, a, m, start_m=s, tolerance_rad=DRAW_RECESSION_TOLERANCE_RAD), (0, 0, 0, None))(
-            sick, activations, start_m, mask)
+def _batched_recession_from(sick, activations, mask, ant_mask, resection_m, start_m):
+    """Each draw's exact r* (surgery.recession.fit_recession) after the antagonist's resection
+    by ``resection_m`` (m; 0 for none), started at ``start_m``."""
+    def one(p, a, s):
+        return fit_recession(resected(p, ant_mask, resection_m), a, mask, start_m=s,
+                             tolerance_rad=DRAW_RECESSION_TOLERANCE_RAD)
+
+    return vmap_over_devices(one, (0, 0, 0))(sick, activations, start_m)
 
 
 def _commands(x, patient, alpha, tone, carrier_mask, comitant: bool):
@@ -506,9 +509,10 @@ def _nominal(st: _Setting, resection_mm: float = 0.0):
         act = healthy_activations(st.pm, alpha=st.alpha, tone=st.tone).activations
         path = explain_deviation(st.pm, act, st.muscle, st.kind, st.target_pd, st.pathology,
                                  alpha=st.alpha, tone=st.tone, solver="proxsuite")
-    sick = with_force_ratio(st.pm.patient, jnp.asarray(path.pathology_mask), path.force_ratio)
+    sick = jit_with_force_ratio(st.pm.patient, np.asarray(path.pathology_mask),
+                                float(path.force_ratio))
     rec = out.recession if from_program else jit_fit_recession(
-        resected(sick, st.ant_mask, resection_mm * MM), jnp.asarray(path.activations),
+        jit_resected(sick, st.ant_mask, resection_mm * MM), jnp.asarray(path.activations),
         st.op_mask)
     r_mm, why = read_recession_fit(rec)
     if why is not None:
@@ -682,7 +686,7 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
         raise NoSolutionError(f"no 0.5 mm grid dose lies within {window_mm:g} mm of the "
                               f"plan's {nominal_opt:g} mm", status=Status.INFEASIBLE,
                               solver="uncertainty", value=nominal_opt, bound=cap)
-    doses_j = jnp.asarray(simulated_doses(shown_mm, cap, window_mm) * MM)  # padded: one shape
+    doses_m = simulated_doses(shown_mm, cap, window_mm) * MM  # padded: whole blocks
     s_m = jnp.asarray(resection_mm * MM)
     t0 = time.perf_counter()
     times["nominal"] = t0 - t_start
@@ -695,15 +699,15 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
     block = dose_block(cap)
     parts = [batch.ready(_postop_with_nominal(
         nominal_sick, drawn.sick, jnp.asarray(path.activations), drawn.activations,
-        st.op_mask, doses_j[k:k + block], st.ant_mask, s_m))
-        for k in range(0, doses_j.shape[0], block)]
+        st.op_mask, doses_m[k:k + block], st.ant_mask, s_m))
+        for k in range(0, doses_m.size, block)]
     h0, h, ok = (np.concatenate([part[j] for part in parts], axis=-1) for j in (0, 2, 3))
     nominal_post = _relative_pd(np.asarray(h0), st.eyes)
     t3 = time.perf_counter()
     times["doses"] = t3 - t2
     brec = batch.ready(_batched_recession_from(
-        resected(drawn.sick, st.ant_mask, s_m), drawn.activations, st.op_mask,
-        _zero_crossing_m(h, ok, doses_j)))
+        drawn.sick, drawn.activations, st.op_mask, st.ant_mask, s_m,
+        _zero_crossing_m(h, ok, doses_m)))
     t4 = time.perf_counter()
     times["recession"] = t4 - t3
 
