@@ -147,6 +147,23 @@ def test_fit_gaze_solves_both_equations(eye, target_deg, patient, healthy_activa
     assert np.allclose(np.asarray(eq.rotation), np.asarray(fit.rotation), atol=1e-9)
 
 
+@pytest.mark.parametrize("held_first", [True, False])
+def test_fit_gaze_held_phase_then_joint_newton(held_first, patient, healthy_activations):
+    """The held phase (the recession fit's stage 1): Gauss-Newton on k alone with the gaze
+    held at primary, then the joint Newton from there; the same k as the joint Newton alone
+    (both solve D = 0 with the torque zero), its steps counted apart."""
+    fit = jax.jit(lambda a, h: fit_gaze(
+        a, lambda k: with_force_ratio(patient, LR, k), 1.6, (0.3, 3.0), 0.0, patient.side,
+        max_step=0.5, tolerance_rad=1e-11, step_tolerance=1e-13, held_first=h))(
+            healthy_activations, held_first)
+    assert fit.status_of() == Status.CONVERGED
+    assert int(fit.held_iterations) > 0 if held_first else int(fit.held_iterations) == 0
+    assert bool(fit.held_converged)
+    other = _force_ratio_fit(patient, healthy_activations, 0.0)
+    assert float(fit.value) == pytest.approx(float(other.value), abs=1e-9)
+    assert abs(float(patient.side * fick_from_rotation(fit.rotation)[0])) <= 1e-10
+
+
 def test_fit_gaze_reports_a_bound(patient, healthy_activations):
     """A target the range of k cannot reach: pinned at the bound, AT_BOUND, the gaze there
     still an equilibrium."""

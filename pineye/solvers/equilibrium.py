@@ -228,11 +228,13 @@ class GazeFitInfo(NamedTuple):
     residual_torque_nm: jax.Array  # |tau_net| there (N·m)
     max_stiffness_eigenvalue: jax.Array  # largest eigenvalue of sym(J) (N·m/rad); < 0 stable
     at_bound: jax.Array  # x pinned at a bound of its range with D off target
+    held_iterations: jax.Array  # steps of the held phase (0 without it)
+    held_converged: jax.Array  # the held phase stopped on the step tolerance (True without it)
 
 
 def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step,
              tolerance_rad, step_tolerance, R0=None,
-             torque_tolerance=TORQUE_TOLERANCE_NM) -> SolverResult:
+             torque_tolerance=TORQUE_TOLERANCE_NM, held_first=False) -> SolverResult:
     r"""The scalar eye parameter x (in ``x_range``) whose equilibrium has the horizontal
     deviation ``target_rad``: Newton on the equilibrium and x together.
 
@@ -262,6 +264,15 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
     steps of several equilibrium iterations each, and its compiled program holds one copy of
     the torque and its derivatives instead of two.
 
+    ``held_first`` (a bool, traced or not): first a held phase, Gauss-Newton on x alone with
+    the gaze held at R0, :math:`\min_x |\tau_{net}(R_0, a; p(x))|^2`, the step
+    :math:`-\partial_x\tau\cdot\tau / |\partial_x\tau|^2` capped and kept in range, until a
+    step is below ``step_tolerance`` or ``TOLERANCES.max_iterations`` steps; then the joint
+    Newton from (R0, x). Both phases evaluate the same sweep (one compiled copy of the torque
+    and its derivatives): the recession fit's two stages in one loop (the held phase as its
+    own loop compiled a second copy, a tenth of the plan program). Its steps are in
+    ``held_iterations``, and ``held_converged`` says it stopped on the step tolerance.
+
     Status: CONVERGED (equilibrium stable, |D - target| <= 10 ``tolerance_rad``), AT_BOUND
     (x pinned at a bound with D off target), INNER_FAILED (the equilibrium is unstable or
     not reached), MAX_ITERATIONS, DIVERGED (non-finite). Pure JAX (jit, vmap)."""
@@ -280,8 +291,12 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
         return taus[0], columns[:3].T, columns[3]
 
     def body(state):
-        x, R, k, _, _, _, _ = state
+        x, R, k, _, _, _, _, holding, k_held, held_size = state
         tau, J, dtau_dx = sweep(R, x)
+        # the held phase's Gauss-Newton step on x at the held gaze
+        raw = -jnp.dot(dtau_dx, tau) / jnp.maximum(jnp.dot(dtau_dx, dtau_dx), 1e-300)
+        held_x = jnp.clip(x + jnp.clip(raw, -max_step, max_step), lo, hi)
+        # the joint Newton step
         dev = side * fick_from_rotation(R)[0] - target_rad
         row = deviation_gradient(R, side)
         M = jnp.block([[J, dtau_dx[:, None]], [row[None, :], jnp.zeros((1, 1))]])
@@ -295,15 +310,21 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
         held = norm <= torque_tolerance
         done = held & ((jnp.abs(dev) <= tolerance_rad) | (jnp.abs(dx) <= step_tolerance))
         finite = jnp.isfinite(norm) & jnp.isfinite(dev)
-        go = ~done & (k < TOLERANCES.max_iterations) & finite
+        go = ~holding & ~done & (k < TOLERANCES.max_iterations) & finite
         R = jnp.where(go, rotated(R, delta), R)
-        x = jnp.where(go, new_x, x)
-        return x, R, k + go.astype(k.dtype), dev, norm, J, ~go
+        size = jnp.where(holding, jnp.abs(held_x - x), held_size)
+        k_held = k_held + holding.astype(k_held.dtype)
+        x = jnp.where(holding, held_x, jnp.where(go, new_x, x))
+        still = holding & (size > step_tolerance) & (k_held < TOLERANCES.max_iterations)
+        return (x, R, k + go.astype(k.dtype), dev, norm, J, ~go & ~holding, still, k_held,
+                size)
 
     x0 = jnp.clip(jnp.asarray(x0, dtype=float), lo, hi)
     init = (x0, R0, jnp.asarray(0, dtype=jnp.int32), jnp.asarray(jnp.inf), jnp.asarray(jnp.inf),
-            jnp.eye(3), jnp.asarray(False))
-    x, R, k, dev, norm, J, _ = jax.lax.while_loop(lambda s: ~s[6], body, init)
+            jnp.eye(3), jnp.asarray(False), jnp.asarray(held_first, dtype=bool),
+            jnp.asarray(0, dtype=jnp.int32), jnp.asarray(0.0))
+    x, R, k, dev, norm, J, _, _, k_held, held_size = jax.lax.while_loop(
+        lambda s: ~s[6], body, init)
     eig = max_stiffness_eigenvalue(J)
     residual = jnp.abs(dev)
     off = ~(residual <= 10 * tolerance_rad)
@@ -313,4 +334,5 @@ def fit_gaze(activations, patient_at, x0, x_range, target_rad, side, *, max_step
         (~(norm <= torque_tolerance) | ~(eig < 0), Status.INNER_FAILED),
         (at_bound, Status.AT_BOUND),
         (off, Status.MAX_ITERATIONS))
-    return SolverResult(x, status, k, residual, GazeFitInfo(R, norm, eig, at_bound))
+    return SolverResult(x, status, k, residual,
+                        GazeFitInfo(R, norm, eig, at_bound, k_held, held_size <= step_tolerance))

@@ -9,12 +9,14 @@ Planned recession (the third of the three inverse problems): keep the command an
 pathology and find the recession r* whose equilibrium gaze has no horizontal deviation,
 :math:`D(r^*) = 0` (D the horizontal Fick angle of :math:`R^*(r)`), in two stages:
 
-1. Gauss-Newton on :math:`\min_r \|s\,\tau_{net}(I, a; p(r))\|^2` (primary gaze I, torques
-   in N·mm, s = 1e3) with the JAX derivative :math:`d\tau/dr`: where the command holds
-   primary gaze in the healthy eye (overacting, paretic) this already zeroes the whole torque.
+1. Gauss-Newton on :math:`\min_r \|\tau_{net}(I, a; p(r))\|^2` (primary gaze I held, N·m)
+   with the JAX derivative :math:`d\tau/dr`: where the command holds primary gaze in the
+   healthy eye (overacting, paretic) this already zeroes the whole torque.
 2. Newton on the equilibrium and r together from there, :math:`\tau_{net}(R, a; p(r)) = 0`
    and D(R) = 0 (:func:`pineye.solvers.equilibrium.fit_gaze`: one 4 x 4 Newton system a
-   pass, the torque's rotation Jacobian and :math:`d\tau/dr` from one forward-mode sweep). A comitant (innervational) command also
+   pass, the torque's rotation Jacobian and :math:`d\tau/dr` from one forward-mode sweep).
+   Both stages are one loop, stage 1 the held phase of ``fit_gaze`` (one compiled copy of
+   the torque and its derivatives). A comitant (innervational) command also
    carries vertical and torsional torque in primary gaze that no recession of a horizontal
    rectus removes; the least-squares torque of stage 1 then leaves 0.05-0.15 PD of
    horizontal deviation, which stage 2 removes.
@@ -34,7 +36,6 @@ import jax.numpy as jnp
 from ..model.globe import angle_for_arc, arc_length, plane_section, point_on_section
 from ..model.insertions import recessed, recession_chord, with_insertion  # noqa: F401  (the surgical names)
 from ..model.plant import net_torque
-from ..units import NMM_PER_NM
 from ..errors import Status
 from ..solving import TOLERANCES, SolverResult, first_status
 
@@ -115,30 +116,12 @@ def fit_recession(patient, activations, muscle_mask,
     phi_lo = angle_for_arc(patient.semi_axes, u, v, lo, radius)
     phi_hi = angle_for_arc(patient.semi_axes, u, v, hi, radius)
 
-    def torque_nmm(phi):
-        moved = point_on_section(patient.semi_axes, u, v, phi, centre)
-        p = with_insertion(patient, muscle_mask, moved)
-        return NMM_PER_NM * net_torque(jnp.eye(3), activations, p)
-
-    def step(state):
-        phi, k, _ = state
-        tau, dtau = jax.jvp(torque_nmm, (phi,), (jnp.ones_like(phi),))
-        raw = -jnp.dot(dtau, tau) / jnp.maximum(jnp.dot(dtau, dtau), 1e-300)
-        max_step = MAX_STEP_M / radius
-        new = jnp.clip(phi + jnp.clip(raw, -max_step, max_step), phi_lo, phi_hi)
-        return new, k + 1, jnp.abs(new - phi)
-
-    def cond(state):
-        _, k, size = state
-        return (size > STEP_TOLERANCE_M / radius) & (k < TOLERANCES.max_iterations)
-
     if start_m is None:
-        phi, k, size = jax.lax.while_loop(cond, step, (phi_lo, 0, jnp.asarray(jnp.inf)))
+        phi = phi_lo
     else:
         phi = jnp.clip(angle_for_arc(patient.semi_axes, u, v, start_m, radius), phi_lo, phi_hi)
-        k, size = 0, jnp.asarray(0.0)
 
-    # stage 2: Newton on the equilibrium and phi together, D(phi) = 0 (module docstring)
+    # stages 1 and 2 in one loop (module docstring): the held phase of fit_gaze is stage 1
     from ..solvers.equilibrium import fit_gaze
 
     def patient_at(ph):
@@ -147,7 +130,8 @@ def fit_recession(patient, activations, muscle_mask,
 
     fit = fit_gaze(activations, patient_at, phi, (phi_lo, phi_hi), 0.0, patient.side,
                    max_step=MAX_STEP_M / radius, tolerance_rad=tolerance_rad,
-                   step_tolerance=STEP_TOLERANCE_M / radius)
+                   step_tolerance=STEP_TOLERANCE_M / radius, held_first=start_m is None)
+    k, stage1_ok = fit.held_iterations, fit.held_converged
     phi, j, dev = fit.value, fit.iterations, fit.residual
     eq_ok = fit.status != Status.INNER_FAILED
     r = arc_length(patient.semi_axes, u, v, phi)
@@ -156,6 +140,6 @@ def fit_recession(patient, activations, muscle_mask,
     status = first_status((~jnp.isfinite(r) | (fit.status == Status.DIVERGED), Status.DIVERGED),
                           (at_bound, Status.AT_BOUND),
                           (~eq_ok, Status.INNER_FAILED),
-                          (~(size <= STEP_TOLERANCE_M / radius) | off, Status.MAX_ITERATIONS))
+                          (~stage1_ok | off, Status.MAX_ITERATIONS))
     return SolverResult(r, status, k + j, jnp.abs(dev),
                         RecessionFitInfo(fit.rotation, fit.residual_torque_nm, at_bound))
