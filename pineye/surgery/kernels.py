@@ -27,22 +27,29 @@ def resected(patient, muscle_mask, resection_m):
 
 
 def simulate_recession_angles(patient, activations, mask, force_ratio, recessions_m,
-                              pathology_mask=None):
+                              pathology_mask=None, starts=None):
     """Equilibria and clinical angles (rad) after each recession of ``recessions_m`` (k,)
     m of the masked muscle, in the eye whose ``pathology_mask`` muscle (default: the
     recessed one) carries ``force_ratio``: pure JAX, vmapped over the recessions.
-    ``activations``: (6,) the command of every recession, or (k, 6) one per recession."""
+    ``activations``: (6,) the command of every recession, or (k, 6) one per recession.
+    ``starts``: (k, 3, 3) the rotation each equilibrium's Newton starts from (default
+    primary gaze; a start that is not finite is replaced by primary gaze): a start near the
+    answer, such as an equilibrium the caller already solved, takes fewer iterations to the
+    same equilibrium."""
     sick = with_force_ratio(patient, mask if pathology_mask is None else pathology_mask,
                             force_ratio)
     recessions_m = jnp.asarray(recessions_m, dtype=float)
     commands = jnp.broadcast_to(activations, recessions_m.shape + (6,))
+    starts = (jnp.broadcast_to(jnp.eye(3), recessions_m.shape + (3, 3)) if starts is None
+              else jnp.where(jnp.all(jnp.isfinite(starts), axis=(-2, -1), keepdims=True),
+                             starts, jnp.eye(3)))
 
-    def one(a, r):
-        eq = equilibrium(a, recessed(sick, mask, r))
+    def one(a, r, R0):
+        eq = equilibrium(a, recessed(sick, mask, r), R0)
         h, v, t = fick_from_rotation(eq.rotation)
         return eq, jnp.array([patient.side * h, v, patient.side * t])
 
-    return jax.vmap(one)(commands, recessions_m)
+    return jax.vmap(one)(commands, recessions_m, starts)
 
 
 jit_fit_force_ratio = jax.jit(fit_force_ratio)

@@ -16,7 +16,9 @@ r"""The compiled planner: a whole one-muscle plan as one jitted program over the
 4. the three what-ifs of a plan: the equilibria after r*, after r* on the 0.5 mm grid (not
    beyond the cap) and after the cap (when r* exceeds it; r* again otherwise), and two
    recessions given by the caller (the what-if of :func:`pineye.surgery.planning.simulate`),
-   and the unoperated eye under its own command (no recession: the measured deviation).
+   and the unoperated eye under its own command (no recession: the measured deviation);
+   each Newton starts from the nearer in dose of the equilibria steps 2 and 3 solved (the
+   unoperated eye's, the one after r*).
 
 Every solve returns a :class:`~pineye.solving.SolverResult`; the host reads the
 whole :class:`PlanProgramResult` in one transfer and raises the error of the first step
@@ -122,7 +124,7 @@ def plan_recession(patient, target_rad, mask, carrier_mask, ratio_range, alpha, 
     eq = angles = None
     if check:
         eqs, angles = simulate_recession_angles(patient, acts[None], mask, ratio,
-                                                rec.value[None], pmask)
+                                                rec.value[None], pmask, rec.rotation[None])
         eq, angles = jax.tree.map(lambda x: x[0], eqs), angles[0]
     return RecessionProgramResult(healthy, A @ healthy + b, kkt, qp_ok, fit, acts, unoperated,
                                   ratio, jnp.asarray(pmask, dtype=float), rec,
@@ -149,9 +151,16 @@ def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, a
     commands = jnp.concatenate([jnp.broadcast_to(core.patient_activations,
                                                  (simulated.shape[0], 6)),
                                 core.unoperated_activations[None, :]])
+    # each Newton starts from the nearer (in dose) of the two equilibria already solved:
+    # the unoperated eye's (0 mm, the pathology fit's) and the one after r* (the recession
+    # fit's); the unoperated eye from its own
+    before, after = core.pathology.rotation, core.recession.rotation
+    nearer_r = jnp.abs(simulated - core.recession.value) <= jnp.abs(simulated)
+    starts = jnp.concatenate([jnp.where(nearer_r[:, None, None], after, before),
+                              before[None]])
     eqs, angles = simulate_recession_angles(patient, commands, mask, core.force_ratio,
                                             jnp.concatenate([simulated, jnp.zeros(1)]),
-                                            core.pathology_mask)
+                                            core.pathology_mask, starts)
     shared = {k: v for k, v in core._asdict().items() if k in PlanProgramResult._fields}
     return PlanProgramResult(**shared, simulated_m=simulated, exceeds_cap=exceeds,
                              equilibria=eqs, angles_rad=angles)
