@@ -33,9 +33,10 @@ For the work of the gradient pipeline, :func:`gradient_pipeline_work` runs
 :func:`pineye.pathology.fit_force_ratio` (the planning pipeline's compiled function), which
 returns its passes of the joint Newton on the gaze and k
 (:func:`pineye.solvers.equilibrium.fit_gaze`). Its unit of work is one *forward-mode torque
-pass*: a JVP of the net torque (value plus one directional derivative). A pass of the joint
-Newton is 4 (the three rotation directions and k); a Gauss-Newton recession step is 1 pass
-(the recession's joint passes are counted as 1 too: a lower bound of its work).
+pass*: a JVP of the net torque (value plus one directional derivative). Both fits are
+``fit_gaze`` loops (the recession's stage 1 is its held phase): each evaluates one sweep of
+4 passes (the three rotation directions and the parameter) per step taken, and one more at
+the point where it stops.
 """
 
 from __future__ import annotations
@@ -382,18 +383,17 @@ def baseline_plan(deviation_pd: float, kind: str = "exo", *, patient=None,
 class GradientWork:
     """Work of the gradient pipeline's pathology and recession steps (see module docstring)."""
 
-    pathology_iterations: int  # joint Newton passes on (gaze, k) (fit_gaze)
-    equilibrium_newton_iterations: int  # torque sweeps of the fit: one a pass
-    recession_iterations: int  # the recession fit's steps (Gauss-Newton on r, then fit_gaze)
+    pathology_iterations: int  # joint Newton steps on (gaze, k) (fit_gaze)
+    equilibrium_newton_iterations: int  # the fit's torque sweeps' steps (the same count)
+    recession_iterations: int  # the recession fit's steps (its held phase's and joint ones)
     force_ratio: float  # the fitted force ratio (the plan's)
 
     @property
     def torque_passes(self) -> int:
-        """Forward-mode net-torque passes: each torque sweep of the joint Newton on
-        (gaze, k) evaluates the torque, its rotation Jacobian (3 passes) and its
-        k-derivative (1); each recession step is counted as 1 pass (its Gauss-Newton steps
-        are; its joint passes cost 4), plus 1 primal for the final residual."""
-        return 4 * self.equilibrium_newton_iterations + self.recession_iterations + 1
+        """Forward-mode net-torque passes: each sweep of a ``fit_gaze`` loop evaluates the
+        torque, its rotation Jacobian (3 passes) and its parameter derivative (1), once per
+        step and once more where it stops, for the force ratio and for the recession."""
+        return 4 * (self.equilibrium_newton_iterations + 1) + 4 * (self.recession_iterations + 1)
 
 
 def gradient_pipeline_work(patient, activations, mask, target_rad, recession_iterations: int,
