@@ -32,11 +32,11 @@ the host function raises):
 | solve | function | result: aux (``value``; ``residual``) | status codes |
 |---|---|---|---|
 | equilibrium on SO(3) (Newton) | ``solvers.equilibrium.equilibrium`` (also ``equilibrium_without_tangent``, ``equilibrium_deviation``) | ``EquilibriumInfo`` (R (3, 3); \|tau_net\| N·m) | CONVERGED, UNSTABLE, MAX_ITERATIONS, DIVERGED |
-| a parameter x whose equilibrium has a given deviation (Newton on R and x together) | ``solvers.equilibrium.fit_gaze`` | ``GazeFitInfo`` (x; \|D - D_target\| rad) | CONVERGED, INNER_FAILED, AT_BOUND, MAX_ITERATIONS, DIVERGED |
+| a parameter x whose equilibrium has a given deviation (Newton on R and x together, optionally after a held phase: Gauss-Newton on x at a held gaze) | ``solvers.equilibrium.fit_gaze`` | ``GazeFitInfo`` (x; \|D - D_target\| rad) | CONVERGED, INNER_FAILED, AT_BOUND, MAX_ITERATIONS, DIVERGED |
 | own position of a comitant eye (fixed point) | ``solvers.versions.own_position_gaze`` | ``OwnPositionInfo`` (R (3, 3); last step of gaze, rad) | CONVERGED, INNER_FAILED, MAX_ITERATIONS, DIVERGED |
-| force ratio (Newton on k) | ``surgery.pathology.fit_force_ratio`` | ``PathologyFitInfo`` (k; \|D(k) - D_meas\| rad) | CONVERGED, INNER_FAILED, AT_BOUND, MAX_ITERATIONS |
-| comitant offset (Newton on delta) | ``surgery.pathology.fit_comitant`` | ``ComitantFitInfo`` (delta rad; \|D - D_meas\| rad) | CONVERGED, INNER_FAILED, MAX_ITERATIONS |
-| recession (Gauss-Newton on the primary-gaze torque, then ``fit_gaze``) | ``surgery.recession.fit_recession`` | ``RecessionFitInfo`` (r* m; \|D(r*)\| rad) | CONVERGED, DIVERGED, AT_BOUND, INNER_FAILED, MAX_ITERATIONS |
+| force ratio (``fit_gaze`` on k) | ``surgery.pathology.fit_force_ratio`` | ``PathologyFitInfo`` (k; \|D(k) - D_meas\| rad) | CONVERGED, INNER_FAILED, AT_BOUND, MAX_ITERATIONS |
+| comitant offset (fixed point on delta) | ``surgery.pathology.fit_comitant`` | ``ComitantFitInfo`` (delta rad; \|D - D_meas\| rad) | CONVERGED, INNER_FAILED, MAX_ITERATIONS |
+| recession (one ``fit_gaze`` loop: its held phase at primary gaze, then the joint Newton) | ``surgery.recession.fit_recession`` | ``RecessionFitInfo`` (r* m; \|D(r*)\| rad) | CONVERGED, DIVERGED, AT_BOUND, INNER_FAILED, MAX_ITERATIONS |
 | measured-field fit (Levenberg-Marquardt, host) | ``surgery.fit.fit_measurements`` | ``MeasurementFit.solver_result()`` (parameters dict; RMS residual PD) | CONVERGED, MAX_ITERATIONS; raised INNER_FAILED, NOT_IDENTIFIABLE, AT_BOUND |
 | OpenSim oracle's equilibrium (Newton, central differences, host) | ``interop.oracle.OpenSimEye.equilibrium`` | ``OracleEquilibriumInfo`` (q* (3,) rad; \|Q_net\| N·m) | CONVERGED; raised MAX_ITERATIONS, DIVERGED |
 | geodesic shooting (scipy least_squares, host) | ``interop.geodesic.numerical_path`` | ``NumericalPath`` ((theta rad, arc m); miss of the tangent line, m) | CONVERGED; raised MAX_ITERATIONS, DIVERGED, STAGNATED |

@@ -37,6 +37,7 @@ from ..model.globe import angle_for_arc, arc_length, plane_section, point_on_sec
 from ..model.insertions import recessed, recession_chord, with_insertion  # noqa: F401  (the surgical names)
 from ..model.plant import net_torque
 from ..errors import Status
+from ..solvers.equilibrium import fit_gaze
 from ..solving import TOLERANCES, SolverResult, first_status
 
 # 0 to 20 mm of sclera: past ~20 mm a 12 mm globe's insertion is > 90 deg behind its
@@ -122,8 +123,6 @@ def fit_recession(patient, activations, muscle_mask,
         phi = jnp.clip(angle_for_arc(patient.semi_axes, u, v, start_m, radius), phi_lo, phi_hi)
 
     # stages 1 and 2 in one loop (module docstring): the held phase of fit_gaze is stage 1
-    from ..solvers.equilibrium import fit_gaze
-
     def patient_at(ph):
         moved = point_on_section(patient.semi_axes, u, v, ph, centre)
         return with_insertion(patient, muscle_mask, moved)

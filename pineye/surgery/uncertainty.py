@@ -694,8 +694,8 @@ def dose_uncertainty(deviation_pd: float, kind: str = "exo", *, patient=None, dr
     drawn = draw_eyes(st, n, seed, sd)
     times.update(drawn.times)
     t2 = time.perf_counter()
-    # every dose on the nominal eye and the drawn ones in one call (the nominal eye first:
-    # one program for both, not one for a batch of one)
+    # every dose on the nominal eye and the drawn ones, a block of doses a call (the nominal
+    # eye first in each: one program for both, not one for a batch of one)
     block = dose_block(cap)
     parts = [batch.ready(_postop_with_nominal(
         nominal_sick, drawn.sick, jnp.asarray(path.activations), drawn.activations,
@@ -802,7 +802,13 @@ class NineGazeBand(Record):
 _MIRROR = {"primary": "primary", "right": "left", "left": "right", "up": "up", "down": "down",
            "up-right": "up-left", "up-left": "up-right", "down-right": "down-left",
            "down-left": "down-right"}
-_recessed_draws = jax.jit(jax.vmap(recessed, in_axes=(0, None, None)))
+@jax.jit
+def _operated_draws(sick, op_mask, recession_m, ant_mask, resection_m):
+    """The drawn eyes (stacked) with the antagonist resected by ``resection_m`` and the
+    operated muscle recessed by ``recession_m`` (m), split over the CPU devices as the
+    batched gazes take them."""
+    return vmap_over_devices(lambda p: recessed(resected(p, ant_mask, resection_m), op_mask,
+                                                recession_m), (0,))(sick)
 
 
 def nine_gaze_band(deviation_pd: float, kind: str = "exo", *, recession_mm: float,
@@ -829,8 +835,7 @@ def nine_gaze_band(deviation_pd: float, kind: str = "exo", *, recession_mm: floa
     r = number(recession_mm, "recession (mm of sclera)", 0.0, RECESSION_LIMIT_MM)
     s_mm = number(resection_mm, "resection (mm)", 0.0, MAX_RESECTION_MM)
     drawn = draw_eyes(st, n, seed, sd)
-    eyes = _recessed_draws(resected(drawn.sick, st.ant_mask, s_mm * MM), st.op_mask,
-                           jnp.asarray(r * MM))
+    eyes = _operated_draws(drawn.sick, st.op_mask, r * MM, st.ant_mask, s_mm * MM)
     side = float(st.pm.patient.side)
     h = np.radians([p.horizontal_deg for p in positions]) * side  # this eye's abduction
     v = np.radians([p.vertical_deg for p in positions])
