@@ -32,7 +32,8 @@ import math
 import os
 import pickle
 import tempfile
-from functools import lru_cache
+import threading
+from functools import lru_cache, wraps
 from pathlib import Path
 
 import jax
@@ -42,6 +43,26 @@ import numpy as np
 #: where exported programs are kept (None: off; plain jit)
 _DIRECTORY: list[Path | None] = [None]
 SUFFIX = ".jaxexport"
+
+
+#: the names of the programs whose Python body has been traced in this process
+_TRACED: set[str] = set()
+_TRACED_CHANGED = threading.Condition()
+
+
+def wait_traced(name: str, timeout_s: float) -> bool:
+    """Block until the program ``name`` has been traced in this process (its Python body
+    run, or its exported form loaded: what follows, XLA's compilation, runs mostly without
+    Python's interpreter lock), or ``timeout_s`` seconds have passed; True if it has. A
+    thread that compiles other programs can start then without slowing that tracing."""
+    with _TRACED_CHANGED:
+        return _TRACED_CHANGED.wait_for(lambda: name in _TRACED, timeout=timeout_s)
+
+
+def _note_traced(name: str) -> None:
+    with _TRACED_CHANGED:
+        _TRACED.add(name)
+        _TRACED_CHANGED.notify_all()
 
 
 def enable(directory: str | os.PathLike) -> Path:
@@ -79,8 +100,16 @@ class Program:
 
     def __init__(self, fn, name: str, static_argnames: tuple[str, ...] = (),
                  eager_without_directory: bool = False):
-        self.fn, self.name, self.static_argnames = fn, name, tuple(static_argnames)
-        self.jitted = jax.jit(fn, static_argnames=self.static_argnames)
+        self.name, self.static_argnames = name, tuple(static_argnames)
+
+        @wraps(fn)
+        def noted(*args, **kwargs):  # the traced body, noted for wait_traced
+            out = fn(*args, **kwargs)
+            _note_traced(name)
+            return out
+
+        self.fn, self.raw = noted, fn  # raw: the body exported (_staged notes it, after)
+        self.jitted = jax.jit(noted, static_argnames=self.static_argnames)
         self.plain = fn if eager_without_directory else self.jitted
         self._loaded: dict[str, tuple] = {}
         # one jitted dispatcher per directory: jit's own cache maps each argument structure
@@ -143,7 +172,9 @@ class Program:
         key = self._key(in_tree, structs, static)
         call, out_tree = self._loaded.get(key) or self._load(Path(folder), key) \
             or self._export(Path(folder), key, in_tree, structs, static)
-        return jax.tree.unflatten(out_tree, call(*leaves))
+        out = jax.tree.unflatten(out_tree, call(*leaves))
+        _note_traced(self.name)  # exported (its serialisation is Python's too) or loaded
+        return out
 
     def _key(self, in_tree, leaves, static) -> str:
         h = hashlib.sha256()
@@ -171,7 +202,7 @@ class Program:
         box = {}
 
         def flat(*xs):
-            out = self.fn(*jax.tree.unflatten(in_tree, xs), **static)
+            out = self.raw(*jax.tree.unflatten(in_tree, xs), **static)
             ys, box["tree"] = jax.tree.flatten(out)
             return ys
 

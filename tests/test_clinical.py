@@ -175,6 +175,32 @@ def test_incomitance_report_of_a_plan(unilateral25):
         incomitance_report(42)
 
 
+def test_incomitance_ahead_compiles_what_the_report_runs(caplog):
+    """``pineye plan`` compiles the incomitance's programs in a thread while the plan's
+    compile (incomitance_ahead): after it, a plan's report compiles no single-gaze program
+    (own position, equilibrium); a thread whose plan program is never traced starts nothing
+    and ends at finish()."""
+    import logging
+
+    from pineye.clinical.ninegaze import IncomitanceAhead, incomitance_ahead
+    from pineye.surgery.arguments import resolve_patient
+    from pineye.surgery.planning import plan
+
+    p = plan(25.0, "exo")  # the plan program is traced in this process (now or before)
+    ahead = incomitance_ahead()
+    ahead.finish()
+    assert not ahead.running
+    caplog.set_level(logging.WARNING)
+    with jax.log_compiles():
+        incomitance_report(p)
+    compiled = [r.getMessage() for r in caplog.records if "XLA compilation" in r.getMessage()]
+    assert not [m for m in compiled if "_packed" in m or "equilibrium_deviation" in m], compiled
+    idle = IncomitanceAhead(resolve_patient().patient, "a program never traced")
+    assert idle.running
+    idle.finish()
+    assert not idle.running
+
+
 def test_lateral_incomitance_definition():
     def row(name, h, pd):
         return GazeDeviation(name, h, 0.0, pd, 0.0, 0.0, math.degrees(math.atan(pd / 100)), 0.0)

@@ -120,3 +120,21 @@ def test_on_host_traces_the_same_module_exporting_and_loading(folder):
         key = ((), tree, tuple((v.shape, v.dtype) for v in leaves))
         texts.append(prog._dispatch_packed.lower(str(folder), key, x).as_text())
     assert texts[0] == texts[1]
+
+
+@pytest.mark.parametrize("with_directory", [False, True])
+def test_wait_traced_says_when_a_program_has_been_traced(tmp_path, with_directory):
+    """A thread that compiles other programs waits for this one's tracing (pineye.exported
+    .wait_traced): False until the program was traced (exported, with a directory), True
+    from then on, the same for on_host."""
+    if with_directory:
+        exported.enable(tmp_path / "exported")
+    try:
+        name = f"traced-{with_directory}"
+        f = exported.program(_f, name, static_argnames=("scale",))
+        assert not exported.wait_traced(name, timeout_s=0.01)
+        f.on_host(jnp.zeros(3), {"a": jnp.asarray(1.0)}, scale=1.0)
+        assert exported.wait_traced(name, timeout_s=0.0)
+        assert not exported.wait_traced(name + "-other", timeout_s=0.0)
+    finally:
+        exported.disable()

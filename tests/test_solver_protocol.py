@@ -84,19 +84,30 @@ def test_own_position_converges_to_the_fixed_point(kind, side, left_file):
     # gaze, its sign the kind's (clinical signs: + = abducted)
     sign = 1.0 if kind == "exo" else -1.0
     assert angles[0, 0] == pytest.approx(sign * rad_from_pd(25.0), abs=1e-5)
-    # the table's host path is the same solve
-    host, residual = own_position_angles(e, acts, start, np.zeros(3), case.alpha, case.tone)
-    np.testing.assert_allclose(host, angles, rtol=0, atol=1e-14)
-    assert 0 <= residual < 1e-6
+    # the table's host path is the same solve, batched (the same program: to the last bit
+    # but for XLA's reassociation) and gaze by gaze (its default for three gazes:
+    # own_position_one, compiled apart: the same fixed point within its tolerance; 2e-12
+    # rad apart when measured)
+    for batched, atol in ((True, 1e-14), (False, TOLERANCES.own_position_rad)):
+        host, residual = own_position_angles(e, acts, start, np.zeros(3), case.alpha,
+                                             case.tone, batched=batched)
+        np.testing.assert_allclose(host, angles, rtol=0, atol=atol)
+        assert 0 <= residual < 1e-6
 
 
 def test_the_host_raises_the_status_of_a_gaze_without_an_answer():
     case = unilateral_case(25.0, "exo")
     e = eyes_in_version(case)[0]
-    start, acts, _, _ = eye_command(e, H_DEG[:1], V_DEG[:1], case.cache())
-    with pytest.raises(NoSolutionError, match="no stable equilibrium under the innervation "
-                                              "of its own position") as err:
-        own_position_angles(e, np.full_like(acts, np.nan), start, np.zeros(1), case.alpha,
-                            case.tone)
+    start, acts, _, _ = eye_command(e, H_DEG, V_DEG, case.cache())
+    acts[1] = np.nan  # the second of three gazes (right gaze: the right eye abducted)
+    errors = []
+    for batched in (False, True):  # gaze by gaze (the default for three) and batched
+        with pytest.raises(NoSolutionError, match="no stable equilibrium under the "
+                                                  "innervation of its own position") as err:
+            own_position_angles(e, acts, start, np.zeros(3), case.alpha, case.tone,
+                                batched=batched)
+        errors.append((str(err.value), err.value.status, err.value.value))
+    assert errors[0] == errors[1]
+    assert errors[0][2][0] > 25.0  # the right gaze's (25 deg + the offset), not primary's
     assert err.value.status == Status.DIVERGED and err.value.solver == "equilibrium"
     assert len(err.value.value) == 2  # (abduction, elevation) deg of the gaze

@@ -285,13 +285,25 @@ def plan_command(args) -> str:
     """``pineye plan`` with the clinical additions: --procedure routing, the lateral
     incomitance of every plan, and the two-muscle alternatives of a unilateral plan beyond
     its cap. Works with or without the flags of :func:`add_plan_procedure_flags`."""
-    from ..surgery.planning import plan
-    from ..clinical.reports import format_procedure_plan
-    from ..surgery.procedures import plan_procedure
-
     from .decide import prepare
 
     prepare(args)
+    from ..clinical.ninegaze import incomitance_ahead
+
+    # the incomitance's programs compile on the second core while the plan's compile
+    ahead = incomitance_ahead(args.patient, options_from_args(args))
+    try:
+        return _plan_command(args)
+    finally:
+        ahead.finish()  # never exit while XLA compiles in the thread
+
+
+def _plan_command(args) -> str:
+    from ..surgery.planning import plan
+    from ..clinical.reports import format_procedure_plan
+    from ..surgery.procedures import plan_procedure
+    from .decide import decision_outputs, measured_plan
+
     procedure = getattr(args, "procedure", None) or "unilateral"
     lateral = getattr(args, "lateral", 25.0)
     extra = dict(fellow_patient=getattr(args, "fellow_patient", None),
@@ -299,8 +311,6 @@ def plan_command(args) -> str:
                  resect_cap_mm=getattr(args, "resect_cap", None),
                  criterion=getattr(args, "criterion", None))
     extra = _own_options(extra, procedure)
-    from .decide import decision_outputs
-
     if procedure != "unilateral":
         if getattr(args, "_measurements", None) is not None:
             raise InputError("--measurements fits the pathology for the one-muscle plan; "
@@ -313,8 +323,6 @@ def plan_command(args) -> str:
         if args.json:
             return to_json_text({**r.to_dict(), **extra_json}, indent=2)
         return format_procedure_plan(r) + extra_text
-    from .decide import measured_plan
-
     p = measured_plan(args)  # the plan for the pathology fitted to --measurements, if given
     if p is None:
         p = plan(args.deviation, args.kind, muscle=args.muscle, patient=args.patient,

@@ -9,19 +9,24 @@ measure from :mod:`pineye.surgery.incomitance`.
 from __future__ import annotations
 
 import dataclasses
+import threading
 from dataclasses import dataclass, field
 
+from .. import exported
 from ..checks import require_finite
 from ..records import Record
 from ..model.paths import paths_name
+from ..model.patient import Patient
 from ..errors import InputError, SolverError
 from ..solvers.versions import (DEFAULT_LATERAL_DEG, InnervationCache, gaze_table, lateral_positions,
-                                nine_gaze_positions, version_angles)
+                                nine_gaze_positions, prepare_single_gazes, version_angles)
 from ..surgery.cases import Case, case_from_plan, eyes_in_version, patient_label, unilateral_case
 from ..surgery.incomitance import Incomitance, IncomitanceReport, incomitance_for, lateral_incomitance
 from ..surgery.operations import Operation
 from ..options import ModelOptions, split_options
+from ..surgery.arguments import resolve_patient
 from ..surgery.calibrations import model_keywords
+from ..surgery.planner import jit_plan_program
 from ..surgery.planning import plan
 from ..surgery.results import Plan
 from ..surgery.procedures import ProcedurePlan, plan_procedure
@@ -345,6 +350,56 @@ def _plan_arguments(params: dict, patient) -> dict:
         raise InputError(f"incomitance_report: the dict of plan arguments does not fit plan() "
                          f"({exc}); plan() takes {known}") from None
     return params
+
+
+class IncomitanceAhead:
+    """The lateral incomitance's programs compiling in a daemon thread
+    (:func:`incomitance_ahead`); :meth:`finish` before the report, and before the process
+    ends."""
+
+    def __init__(self, patient: Patient | None, after: str):
+        self._cancel = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(patient, after), daemon=True,
+                                        name="pineye-incomitance-ahead")
+        self._thread.start()
+
+    def _run(self, patient, after):
+        try:
+            while patient is not None and not self._cancel.is_set():  # once the plan is traced
+                if exported.wait_traced(after, timeout_s=0.05):
+                    prepare_single_gazes(patient)
+                    return
+        except Exception:  # noqa: BLE001 (speed only: the report compiles what it needs)
+            pass
+
+    def finish(self) -> None:
+        """Wait for the thread's compilations (none start after this call)."""
+        self._cancel.set()
+        self._thread.join()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+
+def incomitance_ahead(patient=None, options: ModelOptions | None = None) -> IncomitanceAhead:
+    """Compile, in a daemon thread, the programs the lateral incomitance of a plan of
+    ``patient`` (None, a path or a PatientModel) under model ``options`` runs
+    (:func:`pineye.solvers.versions.prepare_single_gazes`), starting when this process has
+    traced the plan program (:func:`pineye.exported.wait_traced`): XLA then compiles the
+    plan on one core, mostly without Python's interpreter lock, and the thread's programs on
+    the other (started at once, the two tracings slowed each other: 3.5 s and 1.6 s instead
+    of 1.9 s and 0.4 s). Measured alone (2-core machine): the plan program and the
+    incomitance's own-position program compile in 8.8 / 9.6 s one after the other and in
+    6.7 / 7.7 s together. The patient is resolved in the caller's thread (an error there is
+    the plan's to report: the thread then does nothing); an error in the thread costs only
+    speed. Call :meth:`IncomitanceAhead.finish` when the command is done."""
+    o = options if options is not None else ModelOptions()
+    try:
+        pm = resolve_patient(patient, o.pulleys, o.force_law, o.objective, o.paths)
+    except Exception:  # noqa: BLE001 (the plan reports it with its own message)
+        pm = None
+    return IncomitanceAhead(None if pm is None else pm.patient, jit_plan_program.name)
 
 
 def incomitance_report(plan_or_params, *, lateral_deg: float = DEFAULT_LATERAL_DEG,

@@ -211,8 +211,9 @@ def _gaze_response(R_target, activations, patient):
 _gaze_batch = exported.program(jax.vmap(_gaze_response, in_axes=(0, 0, None)), "gaze_batch")
 _fick = jax.jit(fick_from_rotation)
 # Up to this many gazes (what lateral incomitance needs: primary, right, left) are solved one
-# by one with the jitted single-gaze equilibrium (solvers.equilibrium.equilibrium_deviation), which a plan has already compiled:
-# attaching the incomitance to a plan then costs no compilation. Larger sets use the batch.
+# by one, with the single-gaze equilibrium (solvers.equilibrium.equilibrium_deviation) or
+# own-position solve (own_position_one), which compile in a fraction of a batch's time;
+# larger sets use the batch (GAZE_BATCH a call).
 SINGLE_GAZE_MAX = 3
 
 
@@ -353,26 +354,65 @@ def own_position_gaze(healthy, eye, alpha, tone, command, start, elevation_rad) 
 #: of one eye, exported where the command line enables it (pineye.exported)
 own_position_batch = exported.program(
     jax.vmap(own_position_gaze, in_axes=(None, None, None, None, 0, 0, 0)), "own_position_batch")
+#: :func:`own_position_gaze` for one gaze: what up to SINGLE_GAZE_MAX gazes (a lateral
+#: incomitance: primary, right, left) are solved with. Measured (2-core machine, one process
+#: each): it traces in 0.4 s and compiles in 2.2-2.3 s where the batch of GAZE_BATCH traces in
+#: 0.8-0.9 s and compiles in 4.9-5.0 s (its while loops are vmapped: every step of every inner
+#: loop runs under a batched predicate), and a gaze takes 0.17-0.26 ms warm against 0.95-1.1
+#: ms a batch: the first ``pineye plan`` of a comitant eye compiles 3 s less.
+own_position_one = exported.program(own_position_gaze, "own_position_gaze")
 
 
-def own_position_angles(e, commands, starts, elevation_rad, alpha: float, tone: float):
+def prepare_single_gazes(patient: Patient) -> None:
+    """Run once, at primary gaze and for ``patient``'s argument structure, the programs that
+    solve gazes one by one (:data:`own_position_one`, and the single-gaze equilibrium and
+    Fick angles of :func:`eye_gaze_angles`): what compiles them (or loads them from the
+    caches the command line enables), so that a later call of the same structure, such as a
+    plan's lateral incomitance, runs at once. The results are discarded; any patient of the
+    same structure (muscles, force law, paths) serves."""
+    R = listing_rotation(0.0, 0.0, float(patient.side))
+    command = np.full(6, 0.2)  # any innervation: only the structure matters
+    own_position_one.on_host(*one_gaze_arguments(patient, patient, 1e-3, 0.2, command, R, 0.0))
+    jax.block_until_ready((equilibrium_deviation(device_array(command), patient,
+                                                 device_array(R)), _fick(device_array(R))))
+
+
+def one_gaze_arguments(healthy, eye, alpha, tone, command, start, elevation_rad) -> tuple:
+    """The arguments of :data:`own_position_one` for one gaze, as every caller passes them
+    (float64 device arrays: one argument structure, one compiled program)."""
+    return (healthy, eye, *(device_array(x) for x in (alpha, tone, command, start,
+                                                      elevation_rad)))
+
+
+def own_position_angles(e, commands, starts, elevation_rad, alpha: float, tone: float,
+                        batched: bool | None = None):
     """The Fick angles (n, 3) rad, clinical signs, of eye ``e`` (an :class:`EyeInVersion`)
     at its own position (:func:`own_position_gaze`) under ``commands`` (n, 6) from
     ``starts`` (n, 3, 3) at elevations (n,) rad, and the largest torque (N·m) the twin's
-    own-position QPs left. Solved in batches of GAZE_BATCH (padded); raises
-    :class:`~pineye.errors.NoSolutionError` carrying the status of a gaze without an answer
-    (the inner equilibrium's for a gaze with no stable equilibrium)."""
+    own-position QPs left. Solved in batches of GAZE_BATCH (padded), or gaze by gaze
+    (``batched`` False; the default for at most SINGLE_GAZE_MAX gazes); the same numbers
+    either way. Raises :class:`~pineye.errors.NoSolutionError` carrying the status of a gaze
+    without an answer (the inner equilibrium's for a gaze with no stable equilibrium)."""
     elevation_rad = np.asarray(elevation_rad, dtype=float)
     n = elevation_rad.shape[0]
-    parts = [jax.device_get(own_position_batch(e.healthy, e.eye, jnp.asarray(alpha),
-                                               jnp.asarray(tone), *batch))
-             for batch in gaze_batches(commands, starts, elevation_rad)]
+    if batched is None:
+        batched = n > SINGLE_GAZE_MAX
+    if batched:
+        batches = gaze_batches(commands, starts, elevation_rad)
+        parts = [jax.device_get(own_position_batch(e.healthy, e.eye, jnp.asarray(alpha),
+                                                   jnp.asarray(tone), *batch))
+                 for batch in batches]
+    else:  # one gaze a call, each result given a leading axis of one, as a batch of one
+        parts = [jax.tree.map(lambda x: np.asarray(x)[None], own_position_one.on_host(
+            *one_gaze_arguments(e.healthy, e.eye, alpha, tone, *gaze)))
+            for gaze in zip(commands, starts, elevation_rad)]
     status = np.concatenate([np.asarray(r.status) for r in parts])[:n]
     angles = np.concatenate([np.asarray(r.fick_rad) for r in parts])[:n]
     if np.any(status != int(Status.CONVERGED)):
         bad = int(np.flatnonzero(status != int(Status.CONVERGED))[0])
-        r = parts[bad // GAZE_BATCH]
-        i = bad % GAZE_BATCH
+        size = GAZE_BATCH if batched else 1
+        r = parts[bad // size]
+        i = bad % size
         code = Status(int(status[bad]))
         h, v = np.degrees(angles[bad, 0]), np.degrees(elevation_rad[bad])
         inner = Status(int(np.asarray(r.equilibrium_status)[i]))
