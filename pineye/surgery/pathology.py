@@ -128,6 +128,10 @@ class ComitantFitInfo(NamedTuple):
     rotation: jax.Array  # primary-gaze equilibrium of the eye under the unoperated command
     deviation_rad: jax.Array  # its horizontal deviation (+ = abduction)
     qp_ok: jax.Array  # the command's QP solution passed the KKT test
+    # the own position's QP (the twin holding primary gaze at the offset's elevation, whose
+    # cyclovertical share the aligned command takes): A (3, 6) N·m per unit activation,
+    # b (3,) N·m, its activations (6,), its KKT test and residual (gaze_activations')
+    own_position_qp: tuple
     value_name = "offset_rad"
 
 
@@ -135,8 +139,7 @@ class ComitantFitInfo(NamedTuple):
 ComitantFit = SolverResult
 
 
-def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0,
-                 own_position_command=None) -> SolverResult:
+def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0) -> SolverResult:
     r"""The comitant pathology of one eye, pure JAX (jit, vmap): the command
     :math:`a(\delta)` of :func:`comitant_command` and the fixed-point iteration
     :math:`\delta \leftarrow \delta - (D(\delta) - D_{meas})` on the primary-gaze
@@ -149,44 +152,55 @@ def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0,
 
     The fitted command is the unoperated eye's (``unoperated_activations``);
     ``activations`` is the aligned eye's (:func:`aligned_command`), with the cyclovertical
-    share of ``own_position_command`` (the twin's command for primary gaze at the offset's
-    elevation; solved here when None, a caller holding it passes it)."""
+    share of the own position's command (the twin's for primary gaze at the offset's
+    elevation), which the loop's pass 0 solves at its one QP site (``own_position_qp``:
+    for no vertical offset, the healthy primary-gaze QP a plan reports). One site for the
+    two QPs (their second copy, after the loop, was the plan program's largest
+    duplicate): the comitant plan program's optimised HLO 24,279 -> 21,745 lines, its XLA
+    compilation 7.2-8.0 -> 5.1-6.3 s (three alternations, 2-core machine), 369 -> 334
+    kernels a call, the same numbers (benchmarks/regression.py)."""
+    from ..solvers.boxqp import gaze_activations
     from ..solvers.equilibrium import equilibrium_without_tangent
+    from ..solvers.versions import listing_rotation_array
 
-    def evaluate(offset, R0):
-        a, qp_ok = comitant_command(patient, alpha, tone, offset, vertical_offset_rad)
-        eq = equilibrium_without_tangent(a, patient, R0)
-        error = patient.side * fick_from_rotation(eq.rotation)[0] - target_rad
-        return a, eq, error, qp_ok & eq.converged & eq.stable, qp_ok
+    target = jnp.asarray(target_rad, float)
 
     def body(state):
-        offset, _, R, k, error, _, _ = state
-        offset = offset - error  # the first pass: error 0, offset = the target
-        a, eq, error, ok, qp_ok = evaluate(offset, R)
-        return offset, a, eq.rotation, k + 1, error, ok, qp_ok
+        # pass 0: the own position's command (offset 0); pass 1 the offset D_meas from the
+        # identity; pass n > 1 the fixed-point step from the last equilibrium
+        offset, _, R, k, error, ok, qp_ok, own = state
+        offset = jnp.where(k == 0, 0.0, jnp.where(k == 1, target, offset - error))
+        R0 = jnp.where(k <= 1, jnp.eye(3), R)
+        A, b, a, a_ok, kkt = gaze_activations(
+            patient, alpha, tone, listing_rotation_array(offset, vertical_offset_rad,
+                                                         patient.side))
+        eq = equilibrium_without_tangent(a, patient, R0)
+        error = jnp.where(k == 0, 0.0,
+                          patient.side * fick_from_rotation(eq.rotation)[0] - target_rad)
+        own = jax.tree.map(lambda new, old: jnp.where(k == 0, new, old),
+                           (A, b, a, a_ok, kkt), own)
+        ok = jnp.where(k == 0, a_ok, a_ok & eq.converged & eq.stable)
+        return offset, a, eq.rotation, k + 1, error, ok, a_ok, own
 
     def cond(state):
-        _, _, _, k, error, ok, _ = state
-        return (k == 0) | ((jnp.abs(error) > TOLERANCES.comitant_rad)
-                           & (k < TOLERANCES.max_iterations) & ok)
+        _, _, _, k, error, ok, _, _ = state
+        return (k <= 1) | ((jnp.abs(error) > TOLERANCES.comitant_rad)
+                           & (k - 1 < TOLERANCES.max_iterations) & ok)
 
     # one evaluation site (one compiled copy of the QP and the equilibrium): the state
     # starts before the first evaluation
-    target = jnp.asarray(target_rad, float)
+    own0 = (jnp.zeros((3, 6)), jnp.zeros(3), jnp.zeros(6), jnp.asarray(True), jnp.asarray(0.0))
     init = (target, jnp.zeros(6), jnp.eye(3), jnp.asarray(0, dtype=jnp.int32),
-            jnp.zeros_like(target), jnp.asarray(True), jnp.asarray(True))
-    offset, a, R, k, error, ok, qp_ok = jax.lax.while_loop(cond, body, init)
-    if own_position_command is None:
-        own_position_command, own_ok = comitant_command(patient, alpha, tone, 0.0,
-                                                        vertical_offset_rad)
-        qp_ok = qp_ok & own_ok
-        ok = ok & own_ok
-    aligned = aligned_command(a, own_position_command)
+            jnp.zeros_like(target), jnp.asarray(True), jnp.asarray(True), own0)
+    offset, a, R, k, error, ok, qp_ok, own = jax.lax.while_loop(cond, body, init)
+    own_ok = own[3]
+    qp_ok, ok = qp_ok & own_ok, ok & own_ok
+    aligned = aligned_command(a, own[2])
     residual = jnp.abs(error)
     status = first_status((~ok, Status.INNER_FAILED),
                           (~(residual <= TOLERANCES.comitant_rad), Status.MAX_ITERATIONS))
-    return SolverResult(offset, status, k, residual,
-                        ComitantFitInfo(aligned, a, R, error + target_rad, qp_ok))
+    return SolverResult(offset, status, k - 1, residual,
+                        ComitantFitInfo(aligned, a, R, error + target_rad, qp_ok, own))
 
 
 # ----------------------------------------------------------------------------- kinds

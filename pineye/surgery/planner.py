@@ -3,7 +3,8 @@ r"""The compiled planner: a whole one-muscle plan as one jitted program over the
 :func:`plan_program` runs, inside one XLA program (no host round trip, nothing eager):
 
 1. the healthy activations holding primary gaze: the activation QP solved by the JAX
-   active-set method (:func:`pineye.solvers.boxqp.gaze_activations`, KKT-checked);
+   active-set method (:func:`pineye.solvers.boxqp.gaze_activations`, KKT-checked; for the
+   comitant pathology, the pass 0 of its fit, which holds the program's one QP site);
 2. the pathology explaining the measured deviation :math:`D_{meas} = \pm\arctan(PD/100)`:
    ``"comitant"``, the command of :func:`pineye.surgery.pathology.comitant_command` with its
    offset fitted (:func:`~pineye.surgery.pathology.fit_comitant`): the unoperated eye's
@@ -109,12 +110,13 @@ def plan_recession(patient, target_rad, mask, carrier_mask, ratio_range, alpha, 
     """Steps 1-3 of :func:`plan_program` (the healthy activations, the pathology, r* and its
     chord), the same operations; ``check`` (static): also the equilibrium after r* (the
     first of the plan's what-ifs). Arguments as :func:`plan_program`'s."""
-    A, b, healthy, qp_ok, kkt = gaze_activations(patient, alpha, tone)
-    if comitant:
-        fit = fit_comitant(patient, alpha, tone, target_rad, own_position_command=healthy)
+    if comitant:  # the fit's pass 0 is the healthy primary-gaze QP (its own position's)
+        fit = fit_comitant(patient, alpha, tone, target_rad)
+        A, b, healthy, qp_ok, kkt = fit.own_position_qp
         acts, ratio, pmask = fit.activations, jnp.asarray(1.0), mask
         unoperated = fit.unoperated_activations
     else:
+        A, b, healthy, qp_ok, kkt = gaze_activations(patient, alpha, tone)
         fit = fit_force_ratio(patient, healthy, carrier_mask, target_rad,
                               (ratio_range[0], ratio_range[1]))
         acts, ratio, pmask = healthy, fit.value, carrier_mask
