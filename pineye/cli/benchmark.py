@@ -686,7 +686,7 @@ def format_table(r: dict) -> str:
         first, cached = cli["plan_first_compile_log"], cli["plan_cached_compile_log"]
         row("fresh `pineye plan --deviation 25 --exo`, empty cache (fills it)",
             f"{cli['plan_first_s']:.2f} s ({first['xla_programs']} XLA programs, "
-            f"{first['xla_compile_s']:.1f} s compiling)", "<= 10 s",
+            f"{first['xla_compile_s']:.1f} s compiling, summed over 2 threads)", "<= 10 s",
             _met(cli["plan_first_s"], TARGETS["cold_start_s"]))
         row("fresh `pineye plan --deviation 25 --exo`, cache filled",
             f"{cli['plan_cached_s']:.2f} s", "<= 3 s",
