@@ -33,7 +33,7 @@ import os
 import pickle
 import tempfile
 import threading
-from functools import lru_cache, wraps
+from functools import lru_cache, partial, wraps
 from pathlib import Path
 
 import jax
@@ -44,6 +44,15 @@ import numpy as np
 _DIRECTORY: list[Path | None] = [None]
 SUFFIX = ".jaxexport"
 
+
+#: XLA options of the programs a first command compiles (the plan program, the lateral
+#: incomitance's own-position solve): LLVM at -O1 (``xla_backend_optimization_level``)
+#: instead of XLA's default level. Measured on the plan program (2-core machine, alternating fresh
+#: processes, 7 pairs): XLA compilation 10-25 % less CPU time (e.g. 9.90 / 10.01 / 10.15 s
+#: -> 9.20 / 7.30 / 8.20 s), the cold start (import + first plan) 9.43 / 11.54 / 11.84 s ->
+#: 9.06 / 9.26 / 9.96 s, the program's warm median about 5 % slower (0.52 -> 0.54 ms); -O0
+#: compiles in 3.8 s but runs a plan in 1.5-2.6 ms. Batched programs keep XLA's default.
+FIRST_USE_OPTIONS = {"xla_backend_optimization_level": 1}
 
 #: the names of the programs whose Python body has been traced in this process
 _TRACED: set[str] = set()
@@ -99,8 +108,10 @@ class Program:
     structure and loaded by later processes (module docstring). Call it as the function."""
 
     def __init__(self, fn, name: str, static_argnames: tuple[str, ...] = (),
-                 eager_without_directory: bool = False):
+                 eager_without_directory: bool = False, compiler_options: dict | None = None):
         self.name, self.static_argnames = name, tuple(static_argnames)
+        self.compiler_options = dict(compiler_options or {})
+        jit = partial(jax.jit, compiler_options=self.compiler_options or None)
 
         @wraps(fn)
         def noted(*args, **kwargs):  # the traced body, noted for wait_traced
@@ -109,19 +120,19 @@ class Program:
             return out
 
         self.fn, self.raw = noted, fn  # raw: the body exported (_staged notes it, after)
-        self.jitted = jax.jit(noted, static_argnames=self.static_argnames)
+        self.jitted = jit(noted, static_argnames=self.static_argnames)
         self.plain = fn if eager_without_directory else self.jitted
         self._loaded: dict[str, tuple] = {}
         # one jitted dispatcher per directory: jit's own cache maps each argument structure
         # to its loaded program, so a call costs what a plain jitted call costs
-        self._dispatch = jax.jit(self._staged, static_argnums=0,
+        self._dispatch = jit(self._staged, static_argnums=0,
                                  static_argnames=self.static_argnames)
         # the same two, returning the output leaves as one vector (on_host); the layout of
         # each argument structure's vector is recorded when it is traced
         self._layouts: dict[tuple, tuple] = {}
-        self._jitted_packed = jax.jit(self._packed, static_argnums=0,
+        self._jitted_packed = jit(self._packed, static_argnums=0,
                                       static_argnames=self.static_argnames)
-        self._dispatch_packed = jax.jit(self._staged_packed, static_argnums=(0, 1),
+        self._dispatch_packed = jit(self._staged_packed, static_argnums=(0, 1),
                                         static_argnames=self.static_argnames)
 
     def on_host(self, *args, **static):
@@ -252,9 +263,11 @@ def unpack(flat: np.ndarray, layout: tuple):
 
 
 def program(fn, name: str, static_argnames: tuple[str, ...] = (),
-            eager_without_directory: bool = False) -> Program:
+            eager_without_directory: bool = False,
+            compiler_options: dict | None = None) -> Program:
     """``fn`` jitted (``static_argnames`` static), exported to and loaded from the enabled
     directory (module docstring); ``eager_without_directory``: without a directory, call
     ``fn`` as it is (for functions run once per patient, where a compilation costs more
-    than the eager run)."""
-    return Program(fn, name, static_argnames, eager_without_directory)
+    than the eager run); ``compiler_options``: XLA options of this program's compilation
+    (``jax.jit``'s; e.g. ``{"xla_backend_optimization_level": 1}``)."""
+    return Program(fn, name, static_argnames, eager_without_directory, compiler_options)

@@ -138,3 +138,20 @@ def test_wait_traced_says_when_a_program_has_been_traced(tmp_path, with_director
         assert not exported.wait_traced(name + "-other", timeout_s=0.0)
     finally:
         exported.disable()
+
+
+@pytest.mark.parametrize("with_directory", [False, True])
+def test_compiler_options_give_the_same_program_results(tmp_path, with_directory):
+    """A program compiled with its own XLA options (the plan program's -O1:
+    exported.FIRST_USE_OPTIONS) gives the plain jitted function's results, exported or not."""
+    if with_directory:
+        exported.enable(tmp_path / "exported")
+    try:
+        x, p = jnp.linspace(0.0, 1.0, 5), {"a": jnp.asarray(2.0)}
+        want = jax.jit(_f, static_argnames="scale")(x, p, scale=3.0)
+        f = exported.program(_f, f"f-options-{with_directory}", static_argnames=("scale",),
+                             compiler_options=exported.FIRST_USE_OPTIONS)
+        for got in (f(x, p, scale=3.0), f.on_host(x, p, scale=3.0)):
+            np.testing.assert_allclose(got["y"], want["y"], rtol=1e-15, atol=0)
+    finally:
+        exported.disable()

@@ -359,8 +359,11 @@ own_position_batch = exported.program(
 #: each): it traces in 0.4 s and compiles in 2.2-2.3 s where the batch of GAZE_BATCH traces in
 #: 0.8-0.9 s and compiles in 4.9-5.0 s (its while loops are vmapped: every step of every inner
 #: loop runs under a batched predicate), and a gaze takes 0.17-0.26 ms warm against 0.95-1.1
-#: ms a batch: the first ``pineye plan`` of a comitant eye compiles 3 s less.
-own_position_one = exported.program(own_position_gaze, "own_position_gaze")
+#: ms a batch: the first ``pineye plan`` of a comitant eye compiles 3 s less. Compiled at
+#: -O1 (exported.FIRST_USE_OPTIONS: 3.34-3.38 s against 3.96-4.36 s in a slower hour, the
+#: same warm time within noise).
+own_position_one = exported.program(own_position_gaze, "own_position_gaze",
+                                    compiler_options=exported.FIRST_USE_OPTIONS)
 
 
 def prepare_single_gazes(patient: Patient) -> None:

@@ -171,7 +171,9 @@ def plan_program(patient, target_rad, mask, carrier_mask, ratio_range, cap_mm, a
 #: The compiled planner (static: whether the pathology is comitant).
 #: the plan program jitted; exported and reloaded across processes where the command line
 #: enables it (pineye.exported)
-jit_plan_program = exported.program(plan_program, "plan_program", static_argnames=("comitant",))
+#: compiled at LLVM's -O1 (exported.FIRST_USE_OPTIONS: the cold start's compilation)
+jit_plan_program = exported.program(plan_program, "plan_program", static_argnames=("comitant",),
+                                    compiler_options=exported.FIRST_USE_OPTIONS)
 
 
 @partial(jax.jit, static_argnames=("comitant", "check"))
