@@ -373,7 +373,8 @@ class IncomitanceAhead:
             pass
 
     def finish(self) -> None:
-        """Wait for the thread's compilations (none start after this call)."""
+        """End the thread's wait for the plan program and wait for the compilations it
+        already started."""
         self._cancel.set()
         self._thread.join()
 

@@ -94,16 +94,18 @@ def comitant_command(patient, alpha, tone, offset_rad, vertical_offset_rad=0.0):
     r"""The comitant (innervational) pathology's command in primary gaze, pure JAX: the
     activations (6,) holding the healthy twin at abduction ``offset_rad`` and elevation
     ``vertical_offset_rad`` (rad, clinical signs; the Listing rotation of those Fick
-    angles), solved in JAX (:func:`pineye.solvers.boxqp.gaze_activations`); returns
-    (activations, the KKT test passed). The one definition of what the unoperated comitant
-    eye receives (the planners, single, compiled, batched, uncertainty, call it); once
-    aligned its cyclovertical share is its own position's (:func:`aligned_command`)."""
+    angles), solved in JAX; returns the QP as
+    :func:`pineye.solvers.boxqp.gaze_activations` does: (A (3, 6) N·m per unit
+    activation, b (3,) N·m, the activations (6,), the KKT test passed, the KKT residual).
+    The one definition of what the unoperated comitant eye receives (:func:`fit_comitant`,
+    which every compiled, batched and uncertainty planner runs, calls it, at offset 0 for
+    its own position's command); once aligned its cyclovertical share is its own
+    position's (:func:`aligned_command`)."""
     from ..solvers.boxqp import gaze_activations
     from ..solvers.versions import listing_rotation_array
 
     R = listing_rotation_array(offset_rad, vertical_offset_rad, patient.side)
-    _, _, a, ok, _ = gaze_activations(patient, alpha, tone, R)
-    return a, ok
+    return gaze_activations(patient, alpha, tone, R)
 
 
 def aligned_command(command, own_position_command):
@@ -159,9 +161,7 @@ def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0) -> S
     duplicate): the comitant plan program's optimised HLO 24,279 -> 21,745 lines, its XLA
     compilation 7.2-8.0 -> 5.1-6.3 s (three alternations, 2-core machine), 369 -> 334
     kernels a call, the same numbers (benchmarks/regression.py)."""
-    from ..solvers.boxqp import gaze_activations
     from ..solvers.equilibrium import equilibrium_without_tangent
-    from ..solvers.versions import listing_rotation_array
 
     target = jnp.asarray(target_rad, float)
 
@@ -171,9 +171,8 @@ def fit_comitant(patient, alpha, tone, target_rad, vertical_offset_rad=0.0) -> S
         offset, _, R, k, error, ok, qp_ok, own = state
         offset = jnp.where(k == 0, 0.0, jnp.where(k == 1, target, offset - error))
         R0 = jnp.where(k <= 1, jnp.eye(3), R)
-        A, b, a, a_ok, kkt = gaze_activations(
-            patient, alpha, tone, listing_rotation_array(offset, vertical_offset_rad,
-                                                         patient.side))
+        A, b, a, a_ok, kkt = comitant_command(patient, alpha, tone, offset,
+                                              vertical_offset_rad)
         eq = equilibrium_without_tangent(a, patient, R0)
         error = jnp.where(k == 0, 0.0,
                           patient.side * fick_from_rotation(eq.rotation)[0] - target_rad)
